@@ -1,0 +1,1 @@
+"""recorders package of FGO Studio (see DESIGN.md)."""

@@ -1,0 +1,1 @@
+"""trainers package of FGO Studio (see DESIGN.md)."""

@@ -1,0 +1,1 @@
+"""viewers package of FGO Studio (see DESIGN.md)."""
