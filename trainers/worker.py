@@ -1,0 +1,110 @@
+"""The process that runs one background job: ``python -m trainers.worker RUN_DIR``.
+
+It reads ``RUN_DIR/spec.json`` (``{"kind": ..., ...}``), runs the job, and writes its final
+state to ``RUN_DIR/status.json`` (``finished``, ``cancelled`` or ``failed`` with the error).
+SIGTERM sets a :class:`trainers.cancel.CancelToken`: training finishes its current step,
+checkpoints and returns; the worker then exits 0 with status ``cancelled``.
+
+Spec per kind:
+
+- ``train``:   ``{"config": TrainConfig fields}`` (``out`` is forced to RUN_DIR);
+- ``eval``:    ``{"config": EvalConfig fields}``;
+- ``render``:  ``{"argv": [...]}`` for ``fgo-studio dataset render``;
+- ``command``: ``{"argv": [...], "env": {...}}``, any program; it gets ``FGO_RUN_DIR`` in its
+  environment and SIGTERM is forwarded to it.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+from trainers.cancel import CancelToken, JobCancelled
+from trainers.run_folder import EventLog, RunFolder, read_json, write_json_atomic
+
+
+def _run_command(spec: dict[str, Any], run: RunFolder, token: CancelToken) -> str:
+    argv = spec.get("argv")
+    if not isinstance(argv, list) or not argv:
+        raise ValueError(f"a 'command' job needs a non-empty 'argv' list, got {argv!r}")
+    env = {**os.environ, **{str(k): str(v) for k, v in spec.get("env", {}).items()}, "FGO_RUN_DIR": str(run.root)}
+    proc = subprocess.Popen([str(a) for a in argv], env=env, cwd=spec.get("cwd"))
+    forwarded = False
+    while proc.poll() is None:
+        if token.cancelled and not forwarded:
+            proc.send_signal(signal.SIGTERM)
+            forwarded = True
+        time.sleep(0.05)
+    if token.cancelled and proc.returncode in (0, -signal.SIGTERM):
+        return "cancelled"
+    if proc.returncode != 0:
+        raise RuntimeError(f"command {argv[0]!r} exited with code {proc.returncode}")
+    return "finished"
+
+
+def run_job(run_dir: str | os.PathLike, token: CancelToken) -> str:
+    """Run the job in ``run_dir``; returns ``"finished"`` or ``"cancelled"`` (raises on failure)."""
+    run = RunFolder(run_dir)
+    spec = read_json(run.root / "spec.json", "job spec")
+    kind = spec.get("kind")
+    if kind == "command":
+        return _run_command(spec, run, token)
+    if kind == "train":
+        from trainers.train import TrainConfig, train
+
+        cfg = TrainConfig.from_dict({**spec.get("config", {}), "out": str(run.root)})
+        return train(cfg, cancel=token).status
+    if kind == "eval":
+        from trainers.evaluate import EvalConfig, run_eval
+
+        run_eval(EvalConfig.from_dict(spec.get("config", {})), cancel=token, run_dir=run.root)
+        return "cancelled" if token.cancelled else "finished"
+    if kind == "render":
+        from fgo_studio.data.commands import render_main
+
+        token.raise_on_signal = True
+        try:
+            rc = render_main([str(a) for a in spec.get("argv", [])], prog="fgo-studio dataset render")
+        except JobCancelled:
+            return "cancelled"
+        if rc:
+            raise RuntimeError(f"dataset render exited with code {rc}")
+        return "finished"
+    raise ValueError(f"unknown job kind {kind!r}; expected train, eval, render or command")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if len(argv) != 1:
+        print("usage: python -m trainers.worker RUN_DIR", file=sys.stderr)
+        return 2
+    run = RunFolder(argv[0])
+    token = CancelToken().install((signal.SIGTERM, signal.SIGINT))
+    status_path = run.root / "status.json"
+    write_json_atomic(status_path, {"state": "running", "pid": os.getpid(), "started": time.time()})
+    log = EventLog(run.events)
+    try:
+        state = run_job(run.root, token)
+        error = None
+    except JobCancelled:
+        state, error = "cancelled", None
+    except BaseException as e:  # noqa: BLE001 - every failure must end up in status.json
+        traceback.print_exc()
+        state, error = "failed", f"{type(e).__name__}: {e}"
+    try:
+        log.write("status", -1, state=state, error=error)
+    except Exception:  # noqa: BLE001
+        pass
+    rc = 0 if state in ("finished", "cancelled") else 1
+    write_json_atomic(status_path, {"state": state, "error": error, "returncode": rc, "ended": time.time(), "pid": os.getpid()})
+    return rc
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
