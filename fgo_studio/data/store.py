@@ -1,0 +1,452 @@
+"""ReplayStore: a crash-safe, append-only episode store in DP3's zarr (format 2) layout.
+
+Layout (what DP3's ``ReplayBuffer`` and diffusion_policy read)::
+
+    PATH/.zgroup, .zattrs           root group; .zattrs = dataset attributes + commit record
+    PATH/data/<key>                 array (n_steps, *step_shape), chunked along time
+    PATH/meta/episode_ends          int64 (n_episodes,), cumulative ends (exclusive)
+
+Commit point. An append writes, in order: the data arrays (resize + chunks), then
+``meta/episode_ends``, then the root ``.zattrs`` with the new ``n_episodes`` (and key table).
+zarr's ``DirectoryStore`` writes every key to a temporary file and ``os.replace``-s it, so the
+``.zattrs`` write is one atomic step: before it the episode does not exist, after it it does.
+Readers only look at the committed prefix (``episode_ends[:n_episodes]``, ``data[:n_steps]``),
+so a reader running beside a live writer never sees half an episode. Opening with ``mode="a"``
+repairs a torn append (truncates arrays and ``episode_ends`` to the commit, removes arrays and
+``*.partial`` temp files it left), so DP3's reader, which trusts ``meta/episode_ends``, sees a
+consistent store again. One writer at a time is enforced with an ``flock`` on ``PATH/.lock``.
+
+Crash safety covers process death (SIGKILL); files are not fsync-ed, so a power loss may lose
+the last appends (the OS may reorder writes to disk).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import shutil
+import uuid
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+from fgo_studio.errors import DatasetError
+from fgo_studio.data.schema import (
+    REQUIRED_KEYS,
+    SCHEMA_VERSION,
+    chunk_steps,
+    expected_dtype,
+    validate_attrs,
+)
+
+_LOCK_NAME = ".lock"
+
+
+def _zarr():
+    import zarr
+
+    return zarr
+
+
+class ReplayStore:
+    """Episodes of per-step arrays; open with :meth:`create` or :meth:`open`.
+
+    Attributes:
+        path: the dataset folder.
+        mode: ``"r"`` (read only, sees committed episodes) or ``"a"`` (append).
+    """
+
+    def __init__(self, path: str, mode: str, _lock_fd: int | None = None) -> None:
+        self.path = os.fspath(path)
+        self.mode = mode
+        self._lock_fd = _lock_fd
+        self._load()
+
+    # ------------------------------------------------------------------ opening
+    @classmethod
+    def create(cls, path: str | os.PathLike, attrs: Mapping[str, Any]) -> "ReplayStore":
+        """Create an empty store at ``path`` and open it for append.
+
+        Args:
+            path: folder that must not exist yet.
+            attrs: dataset attributes; needs ``task`` (str), ``control_rate`` (Hz),
+                ``action_space`` (str), ``source`` (one of ``schema.SOURCES``); ``noise`` (dict)
+                defaults to ``{"kind": "none"}``. Any other JSON-ready entries are kept.
+
+        The empty store is built in a temporary sibling folder and renamed into place, so an
+        interrupted create leaves nothing behind.
+        """
+        zarr = _zarr()
+        path = os.fspath(path)
+        if os.path.exists(path):
+            raise DatasetError(f"cannot create a dataset at {path!r}: the path already exists; open it with mode='a' to append")
+        user = validate_attrs(attrs)
+        parent = os.path.dirname(os.path.abspath(path))
+        os.makedirs(parent, exist_ok=True)
+        tmp = os.path.join(parent, f".{os.path.basename(path)}.{uuid.uuid4().hex}.creating")
+        try:
+            root = zarr.open_group(zarr.DirectoryStore(tmp), mode="w")
+            root.create_group("data")
+            meta = root.create_group("meta")
+            meta.zeros("episode_ends", shape=(0,), chunks=(1024,), dtype=np.int64)
+            root.attrs.put({**user, "schema_version": SCHEMA_VERSION, "n_episodes": 0, "keys": {}, "partial": {}})
+            os.rename(tmp, path)
+        except OSError as e:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise DatasetError(f"cannot create a dataset at {path!r}: {e}") from e
+        return cls.open(path, mode="a")
+
+    @classmethod
+    def open(cls, path: str | os.PathLike, mode: str = "r") -> "ReplayStore":
+        """Open and validate an existing store; ``mode="a"`` also repairs a torn append.
+
+        Raises ``DatasetError`` with its own message for: no such path, not a zarr group,
+        missing or wrong ``schema_version``, missing ``data``/``meta/episode_ends``/a key,
+        ``episode_ends`` of the wrong dtype or not strictly increasing, a key of the wrong dtype
+        or per-step shape, and a key shorter than ``episode_ends`` says.
+        """
+        path = os.fspath(path)
+        if mode not in ("r", "a"):
+            raise DatasetError(f"mode must be 'r' or 'a', got {mode!r}")
+        if not os.path.isdir(path):
+            raise DatasetError(f"no dataset at {path!r}: the folder does not exist")
+        if not os.path.isfile(os.path.join(path, ".zgroup")):
+            raise DatasetError(f"{path!r} is not a zarr group (no .zgroup); expected a dataset made by 'fgo-studio generate'")
+        lock_fd = None
+        if mode == "a":
+            lock_fd = os.open(os.path.join(path, _LOCK_NAME), os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(lock_fd)
+                raise DatasetError(f"{path!r} is open for append by another process; one writer at a time") from None
+        try:
+            store = cls(path, mode, lock_fd)
+            if mode == "a":
+                store._repair()
+        except BaseException:
+            if lock_fd is not None:
+                os.close(lock_fd)
+            raise
+        return store
+
+    def close(self) -> None:
+        """Release the writer lock (no-op for readers)."""
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)
+            self._lock_fd = None
+
+    def __enter__(self) -> "ReplayStore":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:  # pragma: no cover - best effort
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    def refresh(self) -> None:
+        """Re-read the commit record, e.g. in a viewer while a recorder appends."""
+        self._load()
+
+    # ------------------------------------------------------------------ loading + validation
+    def _load(self) -> None:
+        zarr = _zarr()
+        path = self.path
+        try:
+            root = zarr.open_group(zarr.DirectoryStore(path), mode="r+" if self.mode == "a" else "r")
+            attrs = root.attrs.asdict()
+        except Exception as e:  # zarr raises many kinds on a broken group
+            raise DatasetError(f"{path!r} is not a readable zarr group: {type(e).__name__}: {e}") from e
+        if "schema_version" not in attrs:
+            raise DatasetError(f"{path!r} has no 'schema_version' attribute; expected an FGO Studio dataset (schema {SCHEMA_VERSION})")
+        if attrs["schema_version"] != SCHEMA_VERSION:
+            raise DatasetError(
+                f"{path!r} has schema version {attrs['schema_version']!r}; this FGO Studio reads schema {SCHEMA_VERSION}"
+            )
+        n = attrs.get("n_episodes")
+        keys = attrs.get("keys")
+        partial = attrs.get("partial", {})
+        if not isinstance(n, int) or n < 0 or not isinstance(keys, dict) or not isinstance(partial, dict):
+            raise DatasetError(f"{path!r} has a broken commit record: n_episodes={n!r}, keys={keys!r}")
+        if "data" not in root or not isinstance(root["data"], zarr.hierarchy.Group):
+            raise DatasetError(f"{path!r} is missing the 'data' group")
+        if "meta" not in root or "episode_ends" not in root["meta"]:
+            raise DatasetError(f"{path!r} is missing 'meta/episode_ends'")
+        ends_arr = root["meta"]["episode_ends"]
+        if ends_arr.dtype != np.int64 or ends_arr.ndim != 1:
+            raise DatasetError(f"'meta/episode_ends' must be 1-D int64, found {ends_arr.ndim}-D {ends_arr.dtype}")
+        if ends_arr.shape[0] < n:
+            raise DatasetError(f"'meta/episode_ends' has {ends_arr.shape[0]} entries but {n} episodes are committed")
+        ends = np.asarray(ends_arr[:n], dtype=np.int64)
+        if n and (ends[0] <= 0 or np.any(np.diff(ends) <= 0)):
+            raise DatasetError(f"'meta/episode_ends' must be strictly increasing and > 0 (no empty episodes), found {ends.tolist()[:20]}")
+        n_steps = int(ends[-1]) if n else 0
+        data = root["data"]
+        partial = {k: int(v) for k, v in partial.items()}
+        self._stale_partial: list[str] = []
+        pinfo = attrs.get("partial_info", {})
+        for key, rec in pinfo.items():
+            # A partial key whose array is missing or of another shape was torn while being
+            # (re)started: it covers no episode yet, and mode "a" recreates it.
+            arr = data.get(key) if key in partial else None
+            if arr is None or not hasattr(arr, "dtype") or tuple(arr.shape[1:]) != tuple(rec["shape"]) or arr.dtype != np.dtype(rec["dtype"]) or arr.shape[0] < n_steps:
+                if key in partial:
+                    partial[key] = 0
+                    self._stale_partial.append(key)
+        for key, rec in keys.items():
+            if key not in data:
+                raise DatasetError(f"{path!r} is missing key 'data/{key}' (committed keys: {sorted(keys)})")
+            arr = data[key]
+            want = np.dtype(rec["dtype"])
+            if arr.dtype != want or (expected_dtype(key) is not None and arr.dtype != expected_dtype(key)):
+                raise DatasetError(f"'data/{key}' has dtype {arr.dtype}, expected {expected_dtype(key) or want}")
+            if tuple(arr.shape[1:]) != tuple(rec["shape"]):
+                raise DatasetError(f"'data/{key}' has per-step shape {tuple(arr.shape[1:])}, expected {tuple(rec['shape'])}")
+            if arr.shape[0] < n_steps:
+                raise DatasetError(
+                    f"'data/{key}' has {arr.shape[0]} steps but meta/episode_ends says {n_steps}; the dataset is corrupt"
+                )
+        self._root = root
+        self._attrs = attrs
+        self._n = n
+        self._ends = ends
+        self._keys = {k: dict(v) for k, v in keys.items()}
+        self._partial = partial
+
+    def _repair(self) -> None:
+        """Drop whatever a torn append left beyond the commit point (mode ``"a"`` only)."""
+        for dirpath, _dirs, files in os.walk(self.path):
+            for f in files:
+                if f.endswith(".partial"):
+                    os.remove(os.path.join(dirpath, f))
+        data = self._root["data"]
+        for key in self._stale_partial:
+            rec = self._attrs["partial_info"][key]
+            self._create_array(key, tuple(rec["shape"]), np.dtype(rec["dtype"]), self.n_steps)
+        if self._stale_partial:
+            self._commit(partial=self._partial)
+            self._stale_partial = []
+        live = set(self._keys) | set(self._partial)
+        for key in list(data.array_keys()):
+            if key not in live:
+                del data[key]
+        for key in live:
+            arr = data[key]
+            if arr.shape[0] != self.n_steps:
+                arr.resize((self.n_steps, *arr.shape[1:]))
+        ends = self._root["meta"]["episode_ends"]
+        if ends.shape[0] != self._n:
+            ends.resize((self._n,))
+
+    # ------------------------------------------------------------------ reading
+    @property
+    def n_episodes(self) -> int:
+        """Committed episodes."""
+        return self._n
+
+    @property
+    def n_steps(self) -> int:
+        """Committed steps (``episode_ends[-1]``, 0 when empty)."""
+        return int(self._ends[-1]) if self._n else 0
+
+    @property
+    def episode_ends(self) -> np.ndarray:
+        """int64 ``(n_episodes,)`` cumulative exclusive ends (a copy)."""
+        return self._ends.copy()
+
+    @property
+    def episode_lengths(self) -> np.ndarray:
+        """int64 ``(n_episodes,)`` steps per episode."""
+        return np.diff(self._ends, prepend=0)
+
+    @property
+    def attrs(self) -> dict[str, Any]:
+        """Dataset attributes (task, control_rate, action_space, source, noise, schema_version, ...)."""
+        return {k: v for k, v in self._attrs.items() if k not in ("n_episodes", "keys", "partial", "partial_info")}
+
+    def keys(self) -> list[str]:
+        """Keys complete for every committed episode (sorted)."""
+        return sorted(self._keys)
+
+    def partial_keys(self) -> dict[str, int]:
+        """Keys being rendered → how many leading episodes they cover."""
+        return dict(self._partial)
+
+    def key_info(self, key: str) -> tuple[tuple[int, ...], np.dtype]:
+        """Per-step shape and dtype of ``key``."""
+        self._check_key(key)
+        arr = self._root["data"][key]
+        return tuple(arr.shape[1:]), arr.dtype
+
+    def episode_slice(self, i: int) -> slice:
+        """Global step range of episode ``i``."""
+        if not 0 <= i < self._n:
+            raise DatasetError(f"episode index {i} out of range; the dataset has {self._n} episodes")
+        start = int(self._ends[i - 1]) if i else 0
+        return slice(start, int(self._ends[i]))
+
+    def read(self, key: str, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Steps ``[start, stop)`` of ``key`` (committed steps only)."""
+        self._check_key(key)
+        stop = self.n_steps if stop is None else min(stop, self.n_steps)
+        return np.asarray(self._root["data"][key][start:stop])
+
+    def get_episode(self, i: int, keys: Iterable[str] | None = None) -> dict[str, np.ndarray]:
+        """Episode ``i`` as ``{key: (T, *step_shape)}`` for ``keys`` (default: all complete keys)."""
+        sl = self.episode_slice(i)
+        return {k: self.read(k, sl.start, sl.stop) for k in (self.keys() if keys is None else keys)}
+
+    def _check_key(self, key: str) -> None:
+        if key not in self._keys:
+            raise DatasetError(f"key {key!r} not in dataset {self.path!r}; available: {self.keys()}")
+
+    # ------------------------------------------------------------------ writing
+    def _require_writer(self) -> None:
+        if self.mode != "a" or self._lock_fd is None:
+            raise DatasetError(f"dataset {self.path!r} is open read-only; open it with mode='a' to write")
+
+    def _commit(self, **changes: Any) -> None:
+        """The commit point: one atomic write of the root ``.zattrs``."""
+        attrs = {**self._attrs, **changes}
+        self._root.attrs.put(attrs)
+        self._attrs = attrs
+        self._n = int(attrs["n_episodes"])
+        self._keys = {k: dict(v) for k, v in attrs["keys"].items()}
+        self._partial = {k: int(v) for k, v in attrs.get("partial", {}).items()}
+
+    def _create_array(self, key: str, step_shape: tuple[int, ...], dtype: np.dtype, length: int):
+        data = self._root["data"]
+        if key in data:
+            del data[key]
+        ch = chunk_steps(key, step_shape, dtype.itemsize)
+        return data.zeros(key, shape=(length, *step_shape), chunks=(ch, *step_shape), dtype=dtype)
+
+    def append_episode(self, episode: Mapping[str, np.ndarray]) -> int:
+        """Append one episode atomically; returns its index.
+
+        Args:
+            episode: ``{key: (T, *step_shape)}`` with the same ``T >= 1`` for every key. Must hold
+                ``action`` and ``state``; after the first episode the keys must match the store's
+                (keys listed in ``derived_keys`` — rendered observations — may be left out and
+                become partial, to be rendered later).
+        """
+        self._require_writer()
+        ep = {k: np.asarray(v) for k, v in episode.items()}
+        missing = [k for k in REQUIRED_KEYS if k not in ep]
+        if missing:
+            raise DatasetError(f"episode is missing required keys {missing}; got {sorted(ep)}")
+        lengths = {k: (v.shape[0] if v.ndim else None) for k, v in ep.items()}
+        T = lengths["action"]
+        if not T or any(t != T for t in lengths.values()):
+            raise DatasetError(f"every key of an episode needs the same length T >= 1; got {lengths}")
+        derived = set(self._attrs.get("derived_keys", []))
+        keys, partial = dict(self._keys), dict(self._partial)
+        if self._n:
+            extra = sorted(set(ep) - set(keys) - set(partial))
+            lacking = sorted(set(keys) - set(ep))
+            if extra or any(k not in derived for k in lacking):
+                raise DatasetError(
+                    f"episode keys do not match the dataset: missing {[k for k in lacking if k not in derived]}, "
+                    f"unexpected {extra}; dataset keys: {sorted(keys)}"
+                )
+            for k in lacking:  # a rendered key: demote to partial, render resumes from here
+                partial[k] = self._n
+            for k in set(ep) & set(partial):
+                ep.pop(k)  # partial keys are filled by render, in episode order
+        for k, v in ep.items():
+            want = np.dtype(keys[k]["dtype"]) if k in keys else expected_dtype(k)
+            if want is not None and v.dtype != want:
+                if not np.can_cast(v.dtype, want, casting="same_kind"):
+                    raise DatasetError(f"key {k!r} has dtype {v.dtype}, expected {want}")
+                ep[k] = v = v.astype(want)
+            if k in keys and tuple(v.shape[1:]) != tuple(keys[k]["shape"]):
+                raise DatasetError(f"key {k!r} has per-step shape {tuple(v.shape[1:])}, expected {tuple(keys[k]['shape'])}")
+            if v.dtype.kind == "f" and not np.all(np.isfinite(v)):
+                raise DatasetError(f"key {k!r} holds NaN or inf values; refusing to store them")
+        start, stop = self.n_steps, self.n_steps + T
+        data = self._root["data"]
+        for k, v in ep.items():
+            if k in keys:
+                arr = data[k]
+                arr.resize((stop, *arr.shape[1:]))
+            else:
+                arr = self._create_array(k, tuple(v.shape[1:]), v.dtype, stop)
+                keys[k] = {"dtype": v.dtype.str, "shape": list(v.shape[1:])}
+            arr[start:stop] = v
+        for k in partial:
+            arr = data[k]
+            arr.resize((stop, *arr.shape[1:]))
+        ends = self._root["meta"]["episode_ends"]
+        ends.resize((self._n + 1,))
+        ends[self._n] = stop
+        for k in list(keys):
+            if k in partial:
+                keys.pop(k)
+        self._commit(n_episodes=self._n + 1, keys=keys, partial=partial)
+        self._ends = np.append(self._ends, np.int64(stop))
+        return self._n - 1
+
+    # --- rendered (derived) keys, filled episode by episode -------------------
+    def begin_derived_key(self, key: str, step_shape: tuple[int, ...], dtype: Any = np.float32) -> int:
+        """Start (or resume) a rendered key; returns the first episode it still lacks.
+
+        A key already complete with the same shape and dtype returns ``n_episodes``; with another
+        shape it is dropped and started again (re-render with other cameras or point counts).
+        """
+        self._require_writer()
+        dtype = np.dtype(dtype)
+        want = expected_dtype(key)
+        if want is not None and dtype != want:
+            raise DatasetError(f"key {key!r} must have dtype {want}, got {dtype}")
+        info = {"dtype": dtype.str, "shape": list(step_shape)}
+        pinfo = dict(self._attrs.get("partial_info", {}))
+        if key in self._keys and self._keys[key] == info:
+            return self._n
+        if key in self._partial and pinfo.get(key) == info:
+            return self._partial[key]
+        keys, partial = dict(self._keys), dict(self._partial)
+        keys.pop(key, None)
+        partial[key] = 0
+        pinfo[key] = info
+        derived = sorted(set(self._attrs.get("derived_keys", [])) | {key})
+        # Commit "key is partial with 0 episodes" first, then replace the array.
+        self._commit(keys=keys, partial=partial, partial_info=pinfo, derived_keys=derived)
+        self._create_array(key, tuple(step_shape), dtype, self.n_steps)
+        return 0
+
+    def write_derived_episode(self, key: str, i: int, values: np.ndarray) -> None:
+        """Write episode ``i`` of a partial key and commit it (episodes go in order)."""
+        self._require_writer()
+        if key not in self._partial:
+            raise DatasetError(f"key {key!r} is not being rendered; call begin_derived_key first")
+        if i != self._partial[key]:
+            raise DatasetError(f"key {key!r} covers {self._partial[key]} episodes; the next to write is that one, got {i}")
+        info = self._attrs["partial_info"][key]
+        sl = self.episode_slice(i)
+        values = np.asarray(values, dtype=np.dtype(info["dtype"]))
+        if values.shape != (sl.stop - sl.start, *info["shape"]):
+            raise DatasetError(f"key {key!r} episode {i} needs shape {(sl.stop - sl.start, *info['shape'])}, got {values.shape}")
+        self._root["data"][key][sl] = values
+        keys, partial = dict(self._keys), dict(self._partial)
+        pinfo = dict(self._attrs["partial_info"])
+        if i + 1 == self._n:
+            partial.pop(key)
+            keys[key] = pinfo.pop(key)
+        else:
+            partial[key] = i + 1
+        self._commit(keys=keys, partial=partial, partial_info=pinfo)
+
+    def update_attrs(self, **attrs: Any) -> None:
+        """Set user attributes (not the commit record), atomically."""
+        self._require_writer()
+        bad = [k for k in attrs if k in ("schema_version", "n_episodes", "keys", "partial", "partial_info")]
+        if bad:
+            raise DatasetError(f"attributes {bad} are owned by the store")
+        self._commit(**attrs)
+
+    def __repr__(self) -> str:
+        return f"ReplayStore({self.path!r}, mode={self.mode!r}, n_episodes={self._n}, n_steps={self.n_steps}, keys={self.keys()})"
