@@ -1,0 +1,144 @@
+"""Evaluation-time baselines around any policy (FGO.md, "Baselines the paper compares against").
+
+A *controller* turns observation histories into the action commands executed next; the
+evaluation runner (``trainers.evaluate``) only talks to controllers:
+
+- :class:`ChunkController`: the plain policy. Predicts a chunk of ``N`` actions and executes
+  ``Ta = n_action_steps`` of them, starting at index ``To − 1``.
+- :class:`LowPassPolicy`: a post-hoc DCT low-pass ``L_f`` (``fgo_studio.frequency.low_pass``)
+  applied to the whole predicted chunk (``f = 4`` or ``f = 8``), then executed as above.
+- :class:`TemporalEnsemble`: ACT-style temporal ensembling. It re-plans every step and executes
+  the weighted average of every earlier chunk's prediction for the current step, with weights
+  ``w_i = exp(−m · i)``, ``i = 0`` for the oldest prediction (as in ACT).
+
+Observations passed to :meth:`Controller.plan` are ``{key: (1, To, *shape)}`` tensors in raw
+units; returned actions are a numpy array ``(k, Da)`` in action units, ``k ≥ 1``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from fgo_studio.errors import ConfigError
+
+BASELINES = ("none", "lowpass4", "lowpass8", "ensemble")
+
+
+@dataclass(frozen=True)
+class ChunkPrediction:
+    """What :meth:`LowPassPolicy.predict_action` returns, like the core policies' output."""
+
+    action: torch.Tensor
+    """(B, Ta, Da) steps to execute, action units."""
+    action_pred: torch.Tensor
+    """(B, N, Da) the full (filtered) chunk."""
+    trace: Any = None
+
+
+class PolicyLike(Protocol):
+    config: Any
+
+    def predict_action(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> Any: ...
+
+
+class LowPassPolicy(torch.nn.Module):
+    """Wraps a policy; its chunks are low-passed to the first ``f`` DCT coefficients.
+
+    Args:
+        policy: any policy with ``predict_action`` and ``config`` (``n_obs_steps``, ``n_action_steps``).
+        f: cut-off in DCT coefficients, ``0 ≤ f ≤ N``.
+    """
+
+    def __init__(self, policy: PolicyLike, f: int) -> None:
+        super().__init__()
+        horizon = int(policy.config.horizon)
+        if not 0 <= f <= horizon:
+            raise ConfigError(f"low-pass cut-off must be in [0, horizon={horizon}], got {f=}")
+        self.policy = policy
+        self.f = int(f)
+        self.config = policy.config
+
+    @torch.no_grad()
+    def predict_action(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None, **kw: Any) -> ChunkPrediction:
+        from fgo_studio.frequency import low_pass
+
+        out = self.policy.predict_action(obs, generator=generator, **kw)
+        chunk = low_pass(out.action_pred, self.f)
+        start = self.config.n_obs_steps - 1
+        return ChunkPrediction(action=chunk[:, start : start + self.config.n_action_steps], action_pred=chunk)
+
+
+class Controller:
+    """Base: ``reset()`` at episode start, ``plan(obs)`` returns the actions to execute next."""
+
+    def reset(self) -> None:  # pragma: no cover - trivial
+        pass
+
+    def plan(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> np.ndarray:
+        raise NotImplementedError
+
+
+class ChunkController(Controller):
+    """Executes ``n_action_steps`` of each predicted chunk (receding horizon)."""
+
+    def __init__(self, policy: PolicyLike) -> None:
+        self.policy = policy
+
+    @torch.no_grad()
+    def plan(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> np.ndarray:
+        out = self.policy.predict_action(obs, generator=generator)
+        return out.action[0].detach().cpu().numpy().astype(np.float64)
+
+
+class TemporalEnsemble(Controller):
+    """ACT temporal ensembling: re-plan every step, average all chunks covering this step.
+
+    Args:
+        policy: any policy.
+        m: decay of the weights ``w_i = exp(−m · i)`` (``i = 0`` is the oldest chunk); ACT uses 0.01.
+        span: how many future steps each chunk covers, from index ``To − 1`` (default ``N − To + 1``).
+    """
+
+    def __init__(self, policy: PolicyLike, m: float = 0.01, span: int | None = None) -> None:
+        cfg = policy.config
+        self.policy = policy
+        self.m = float(m)
+        self.start = int(cfg.n_obs_steps) - 1
+        self.span = int(span or cfg.horizon - self.start)
+        if not 1 <= self.span <= cfg.horizon - self.start:
+            raise ConfigError(f"ensemble span must be in [1, {cfg.horizon - self.start}], got {self.span=}")
+        self.reset()
+
+    def reset(self) -> None:
+        self._t = 0
+        self._chunks: list[tuple[int, np.ndarray]] = []  # (time planned, (span, Da))
+
+    @torch.no_grad()
+    def plan(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> np.ndarray:
+        out = self.policy.predict_action(obs, generator=generator)
+        chunk = out.action_pred[0, self.start : self.start + self.span].detach().cpu().numpy().astype(np.float64)
+        self._chunks.append((self._t, chunk))
+        self._chunks = [(t0, c) for t0, c in self._chunks if self._t - t0 < self.span]
+        preds = np.stack([c[self._t - t0] for t0, c in self._chunks])  # oldest first
+        w = np.exp(-self.m * np.arange(len(preds)))
+        self._t += 1
+        return ((w[:, None] * preds).sum(0) / w.sum())[None]
+
+
+def make_controller(policy: PolicyLike, baseline: str = "none", ensemble_m: float = 0.01) -> Controller:
+    """Controller for ``baseline`` in :data:`BASELINES` (``none`` = the policy itself)."""
+    if baseline in ("none", "", None):
+        return ChunkController(policy)
+    if baseline.startswith("lowpass"):
+        try:
+            f = int(baseline[len("lowpass") :])
+        except ValueError:
+            raise ConfigError(f"unknown baseline {baseline!r}; available: {BASELINES}") from None
+        return ChunkController(LowPassPolicy(policy, f))
+    if baseline == "ensemble":
+        return TemporalEnsemble(policy, m=ensemble_m)
+    raise ConfigError(f"unknown baseline {baseline!r}; available: {BASELINES}")
