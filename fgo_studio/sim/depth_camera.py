@@ -1,0 +1,77 @@
+"""Depth-only off-screen rendering of robosuite cameras with ``mujoco.Renderer``.
+
+Only the depth buffer is rendered and read back (no RGB), with reflections, shadows and the
+skybox turned off in this renderer's scene: on a CPU (Mesa EGL / OSMesa) those are what made
+robosuite's own camera observations slow (DESIGN.md: reflection alone ≈ 50 ms per camera).
+The simulator's model is not modified, so viewers still show reflections.
+"""
+
+from __future__ import annotations
+
+import atexit
+
+import numpy as np
+
+from fgo_studio.errors import ObservationError
+from fgo_studio.sim.pointcloud import check_depth, crop_to_box, depth_to_world, farthest_point_sample
+
+
+class DepthCameras:
+    """Renders metric depth for named cameras of a robosuite env and turns it into point clouds.
+
+    Args:
+        sim: robosuite ``MjSim`` (``env.sim``).
+        cameras: camera names in the model.
+        size: square image side [pixels].
+    """
+
+    def __init__(self, sim, cameras: tuple[str, ...], size: int) -> None:
+        import mujoco
+
+        self.sim = sim
+        self.cameras = tuple(cameras)
+        self.size = int(size)
+        names = list(sim.model.camera_names)
+        for c in self.cameras:
+            if c not in names:
+                raise ObservationError(f"camera {c!r} not found; available: {names}")
+        model = sim.model._model
+        self._renderer = mujoco.Renderer(model, self.size, self.size)
+        self._renderer.enable_depth_rendering()
+        flags = self._renderer.scene.flags
+        for f in (mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_SKYBOX):
+            flags[f] = 0
+        self.far = float(model.vis.map.zfar * model.stat.extent)
+        atexit.register(self.close)  # free the GL context before EGL is torn down at exit
+
+    def depth(self, camera: str) -> np.ndarray:
+        """Metric z-depth ``(size, size)`` float32 [m] of ``camera`` for the current ``sim.data``."""
+        self._renderer.update_scene(self.sim.data._data, camera=camera)
+        d = np.array(self._renderer.render(), dtype=np.float32, copy=True)
+        return check_depth(d, self.far, camera)
+
+    def intrinsics(self, camera: str) -> np.ndarray:
+        """``(3, 3)`` pinhole intrinsics [pixels] (robosuite's ``get_camera_intrinsic_matrix``)."""
+        from robosuite.utils.camera_utils import get_camera_intrinsic_matrix
+
+        return get_camera_intrinsic_matrix(self.sim, camera, self.size, self.size)
+
+    def extrinsics(self, camera: str) -> np.ndarray:
+        """``(4, 4)`` world-from-camera pose, OpenCV axes (robosuite's ``get_camera_extrinsic_matrix``)."""
+        from robosuite.utils.camera_utils import get_camera_extrinsic_matrix
+
+        return get_camera_extrinsic_matrix(self.sim, camera)
+
+    def world_points(self, camera: str) -> np.ndarray:
+        """All back-projected pixels of ``camera`` in the world frame, ``(size*size, 3)`` [m]."""
+        return depth_to_world(self.depth(camera), self.intrinsics(camera), self.extrinsics(camera))
+
+    def point_cloud(self, camera: str, lo: np.ndarray, hi: np.ndarray, n_points: int) -> np.ndarray:
+        """World-frame cloud of ``camera``, cropped to ``[lo, hi]`` and FPS-sampled: ``(n_points, 3)`` float32."""
+        pts = crop_to_box(self.world_points(camera), lo, hi)
+        return farthest_point_sample(pts, n_points, camera)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

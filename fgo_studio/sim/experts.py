@@ -1,0 +1,256 @@
+"""Scripted experts: waypoint state machines that command 10-D absolute actions.
+
+Each expert is a list of phases. A phase has a goal pose (recomputed from the live object
+poses every step), a gripper command and an exit test. The commanded target ("carrot") moves
+toward the goal at most ``max_speed`` [m/s] and ``max_rot_speed`` [rad/s], so the actions are
+smooth; a phase ends when the real end effector is within ``tol`` of the goal (or after the
+phase's wait for gripper phases). Object poses come from the simulator (privileged state), as
+for any scripted demonstrator.
+
+Usage::
+
+    expert = make_expert("lift")
+    expert.reset(env, rng)
+    while not expert.done:
+        env.step(expert.act(env))
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from fgo_studio.errors import ConfigError
+from fgo_studio.sim.actions import make_abs10
+
+GoalFn = Callable[["ScriptedExpert", object], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass
+class Phase:
+    """One waypoint of a scripted expert."""
+
+    name: str
+    goal: GoalFn
+    """``(expert, env) -> (position (3,) [m], rotation (3, 3))`` in the world frame."""
+    gripper: float
+    """−1 open, +1 closed."""
+    tol: float = 0.01
+    """Position tolerance [m] of the real eef to the goal that ends the phase."""
+    wait: int = 0
+    """Steps to hold after reaching the goal (gripper closing/opening)."""
+    max_steps: int = 120
+    """The phase gives up (and the next begins) after this many steps."""
+
+
+def _body_pos(env, body: str) -> np.ndarray:
+    sim = env.raw.sim
+    return np.array(sim.data.body_xpos[sim.model.body_name2id(body)])
+
+
+def _body_R(env, body: str) -> np.ndarray:
+    sim = env.raw.sim
+    return np.array(sim.data.body_xmat[sim.model.body_name2id(body)]).reshape(3, 3)
+
+
+def _yaw_of(R: np.ndarray) -> float:
+    """Heading of a frame's x axis projected on the world xy plane [rad]."""
+    return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+def _wrap(a: float, period: float) -> float:
+    """Wrap angle ``a`` into ``[-period/2, period/2)``."""
+    return float((a + period / 2) % period - period / 2)
+
+
+class ScriptedExpert:
+    """A phase machine; subclasses define :meth:`phases` for one task.
+
+    Args:
+        max_speed: carrot speed limit [m/s].
+        max_rot_speed: carrot angular speed limit [rad/s].
+    """
+
+    task: str = ""
+
+    def __init__(self, max_speed: float = 0.25, max_rot_speed: float = 1.5) -> None:
+        self.max_speed = max_speed
+        self.max_rot_speed = max_rot_speed
+        self._phases: list[Phase] = []
+        self.i = 0
+
+    # --- interface ---------------------------------------------------------------------------
+    def reset(self, env, rng: np.random.Generator | None = None) -> None:
+        """Start a new episode from the env's current state."""
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.R0 = env.eef_pose()[1]
+        pos, R = env.eef_pose()
+        self.cmd_pos, self.cmd_R = pos.copy(), R.copy()
+        self.memo: dict[str, np.ndarray] = {}
+        self._phases = self.phases()
+        self.i = 0
+        self.k = 0  # steps in the current phase
+        self.held = 0  # steps held at the goal
+
+    @property
+    def done(self) -> bool:
+        return self.i >= len(self._phases)
+
+    @property
+    def phase_name(self) -> str:
+        return self._phases[self.i].name if not self.done else "done"
+
+    def act(self, env) -> np.ndarray:
+        """The next absolute action ``(10,)``; after the last phase it holds the final target."""
+        if self.done:
+            return make_abs10(self.cmd_pos, self.cmd_R, self._phases[-1].gripper)
+        ph = self._phases[self.i]
+        goal_pos, goal_R = ph.goal(self, env)
+        dt = env.spec.dt
+        d = goal_pos - self.cmd_pos
+        n = float(np.linalg.norm(d))
+        step = self.max_speed * dt
+        self.cmd_pos = goal_pos.copy() if n <= step else self.cmd_pos + d * (step / n)
+        rel = Rotation.from_matrix(goal_R @ self.cmd_R.T)
+        ang = float(np.linalg.norm(rel.as_rotvec()))
+        max_ang = self.max_rot_speed * dt
+        if ang <= max_ang:
+            self.cmd_R = goal_R.copy()
+        else:
+            slerp = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([self.cmd_R, goal_R])))
+            self.cmd_R = slerp([max_ang / ang]).as_matrix()[0]
+        action = make_abs10(self.cmd_pos, self.cmd_R, ph.gripper)
+        # phase bookkeeping
+        self.k += 1
+        eef = env.eef_pose()[0]
+        at_goal = n <= step and np.linalg.norm(eef - goal_pos) < ph.tol
+        if at_goal:
+            self.held += 1
+        if (at_goal and self.held > ph.wait) or self.k >= ph.max_steps:
+            self.i += 1
+            self.k = 0
+            self.held = 0
+        return action
+
+    # --- helpers for subclasses --------------------------------------------------------------
+    def phases(self) -> list[Phase]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def top_down_R(self, yaw_target: float | None) -> np.ndarray:
+        """The start orientation turned about world z so the fingers line up with ``yaw_target``
+        modulo 90° (square objects), or unchanged when ``yaw_target`` is None."""
+        if yaw_target is None:
+            return self.R0
+        dyaw = _wrap(yaw_target - _yaw_of(self.R0), np.pi / 2)
+        return Rotation.from_euler("z", dyaw).as_matrix() @ self.R0
+
+    def remember(self, key: str, value: Callable[[], np.ndarray]) -> np.ndarray:
+        """Compute ``value()`` once per episode and reuse it (grasp pose, release pose)."""
+        if key not in self.memo:
+            self.memo[key] = np.asarray(value())
+        return self.memo[key]
+
+
+class LiftExpert(ScriptedExpert):
+    """Lift: grasp the cube from above and raise it 15 cm."""
+
+    task = "lift"
+
+    def phases(self) -> list[Phase]:
+        def cube(env):
+            return _body_pos(env, self.env_cube)
+
+        def grasp_R(env):
+            return self.remember("R", lambda: self.top_down_R(_yaw_of(_body_R(env, self.env_cube))))
+
+        def above(s, env):
+            return cube(env) + [0, 0, 0.08], grasp_R(env)
+
+        def at(s, env):
+            return s.remember("grasp", lambda: cube(env) + [0, 0, -0.003]), grasp_R(env)
+
+        def up(s, env):
+            return s.remember("grasp", lambda: cube(env)) + [0, 0, 0.15], grasp_R(env)
+
+        return [
+            Phase("approach", above, -1.0, tol=0.015),
+            Phase("descend", at, -1.0, tol=0.008),
+            Phase("grasp", at, 1.0, tol=0.02, wait=6),
+            Phase("lift", up, 1.0, tol=0.02),
+            Phase("hold", up, 1.0, tol=1.0, wait=1000, max_steps=1000),
+        ]
+
+    def reset(self, env, rng=None) -> None:
+        self.env_cube = env.raw.cube.root_body
+        super().reset(env, rng)
+
+
+class StackExpert(ScriptedExpert):
+    """Stack: grasp cube A, carry it above cube B, lower it onto B, release, retreat."""
+
+    task = "stack"
+
+    def reset(self, env, rng=None) -> None:
+        self.bodyA = env.raw.cubeA.root_body
+        self.bodyB = env.raw.cubeB.root_body
+        super().reset(env, rng)
+
+    def phases(self) -> list[Phase]:
+        A = lambda env: _body_pos(env, self.bodyA)  # noqa: E731
+        B = lambda env: _body_pos(env, self.bodyB)  # noqa: E731
+
+        def grasp_R(env):
+            return self.remember("R", lambda: self.top_down_R(_yaw_of(_body_R(env, self.bodyA))))
+
+        def placeR(env):
+            return self.remember("R", lambda: grasp_R(env))
+
+        def above_A(s, env):
+            return A(env) + [0, 0, 0.08], grasp_R(env)
+
+        def at_A(s, env):
+            return s.remember("grasp", lambda: A(env) + [0, 0, -0.003]), grasp_R(env)
+
+        def lift(s, env):
+            return s.remember("grasp", lambda: A(env)) + [0, 0, 0.12], grasp_R(env)
+
+        def over_B(s, env):
+            b = B(env)
+            return np.array([b[0], b[1], b[2] + 0.14]), placeR(env)
+
+        def on_B(s, env):
+            b = s.remember("B", lambda: B(env))
+            # cube B half-size 0.025, cube A half-size 0.02, a few mm of clearance
+            return np.array([b[0], b[1], b[2] + 0.025 + 0.02 + 0.012]), placeR(env)
+
+        def retreat(s, env):
+            b = s.remember("B", lambda: B(env))
+            return np.array([b[0], b[1], b[2] + 0.15]), placeR(env)
+
+        return [
+            Phase("approach", above_A, -1.0, tol=0.015),
+            Phase("descend", at_A, -1.0, tol=0.008),
+            Phase("grasp", at_A, 1.0, tol=0.02, wait=6),
+            Phase("lift", lift, 1.0, tol=0.02),
+            Phase("carry", over_B, 1.0, tol=0.015),
+            Phase("lower", on_B, 1.0, tol=0.008),
+            Phase("release", on_B, -1.0, tol=0.03, wait=6),
+            Phase("retreat", retreat, -1.0, tol=0.02),
+            Phase("hold", retreat, -1.0, tol=1.0, wait=1000, max_steps=1000),
+        ]
+
+
+EXPERTS: dict[str, type[ScriptedExpert]] = {
+    "lift": LiftExpert,
+    "stack": StackExpert,
+}
+
+
+def make_expert(task: str, **kwargs) -> ScriptedExpert:
+    """The scripted expert of ``task``; raises ``ConfigError`` listing the tasks that have one."""
+    if task not in EXPERTS:
+        raise ConfigError(f"no scripted expert for task {task!r}; available: {sorted(EXPERTS)}")
+    return EXPERTS[task](**kwargs)

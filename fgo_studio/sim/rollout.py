@@ -1,0 +1,78 @@
+"""Record one episode of a scripted expert (optionally with human-likeness noise).
+
+Each step ``t`` stores the observation of the state *before* the action and the action taken
+(DP3 / diffusion_policy convention). With ``render=False`` nothing is rendered; point clouds can
+be rebuilt later from ``state`` with the same :class:`~fgo_studio.sim.observations.ObservationPipeline`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fgo_studio.sim.human_noise import HumanNoise
+
+
+def record_episode(
+    env,
+    expert,
+    noise: HumanNoise | None = None,
+    rng: np.random.Generator | None = None,
+    render: bool = True,
+    seed: int | None = None,
+    max_steps: int | None = None,
+    stop_on_success: bool = True,
+) -> tuple[dict[str, np.ndarray], bool]:
+    """Run ``expert`` in ``env`` from a fresh reset and return the episode and its success.
+
+    Args:
+        env: a :class:`~fgo_studio.sim.env.SimEnv`.
+        expert: a :class:`~fgo_studio.sim.experts.ScriptedExpert`.
+        noise: a :class:`HumanNoise` (reset with ``rng`` here) or None for the clean expert.
+        rng: generator for the expert and the noise (default ``default_rng(seed)``).
+        render: also store ``point_cloud_<camera>`` for every task camera.
+        seed: seed of ``env.reset`` (object placement); None keeps robosuite's own draw.
+        max_steps: step limit (default ``env.spec.episode_length``).
+        stop_on_success: end once success has held ``env.spec.success_hold`` steps.
+    Returns:
+        ``(episode, success)``. ``episode`` maps the keys of docs/interfaces.md to arrays of
+        length ``T``: ``action (T, 10) f32``, ``action_delta (T, 7) f32``, ``agent_pos (T, 16) f32``,
+        ``object_state (T, D) f32``, ``state (T, S) f64``, ``joint_pos (T, 7) f64``,
+        ``timestamp (T,) f64`` and, when rendering, ``point_cloud_<camera> (T, P, 3) f32``.
+    Raises:
+        ObservationError: a frame had NaN or impossible depth (the episode is not returned).
+    """
+    rng = rng if rng is not None else np.random.default_rng(seed)
+    env.reset(seed=seed)
+    expert.reset(env, rng)
+    if noise is not None:
+        noise.reset(rng)
+    pipe = env.pipeline
+    if render:
+        pipe.ensure_renderer()
+    limit = env.spec.episode_length if max_steps is None else int(max_steps)
+    keys = ["action", "action_delta", "agent_pos", "object_state", "state", "joint_pos", "timestamp"]
+    if render:
+        keys += list(env.spec.point_cloud_keys())
+    ep: dict[str, list] = {k: [] for k in keys}
+    success, held = False, 0
+    for t in range(limit):
+        env.raw.sim.forward()
+        ep["agent_pos"].append(pipe.agent_pos())
+        ep["object_state"].append(pipe.object_state())
+        ep["state"].append(env.get_state())
+        ep["joint_pos"].append(pipe.joint_positions())
+        ep["timestamp"].append(t * env.spec.dt)
+        if render:
+            for k, v in pipe.point_clouds().items():
+                ep[k].append(v)
+        action = noise.command(expert, env) if noise is not None else expert.act(env)
+        _, info = env.step(action, observe=False)
+        ep["action"].append(action)
+        ep["action_delta"].append(info["action_delta"])
+        held = held + 1 if info["success"] else 0
+        success = success or info["success"]
+        if stop_on_success and held >= env.spec.success_hold:
+            break
+    dtypes = {"state": np.float64, "joint_pos": np.float64, "timestamp": np.float64}
+    out = {k: np.asarray(v, dtype=dtypes.get(k, np.float32)) for k, v in ep.items()}
+    return out, bool(success)

@@ -1,0 +1,113 @@
+"""Registry of robosuite tasks (Panda, OSC pose, 20 Hz) and their per-task metadata.
+
+Importing this module does not import robosuite, so ``TASKS`` can be listed cheaply (CLI help,
+web forms). The environment itself is built by :func:`fgo_studio.sim.env.make_env`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from fgo_studio.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """One simulation task and everything needed to observe and evaluate it."""
+
+    name: str
+    """Registry key, e.g. ``"lift"``."""
+    env_name: str
+    """robosuite environment class name, e.g. ``"Lift"``."""
+    cameras: tuple[str, ...] = ("frontview", "robot0_eye_in_hand")
+    """Depth cameras whose point clouds become ``point_cloud_<camera>`` observations."""
+    crop_min: tuple[float, float, float] = (-0.3, -0.3, 0.805)
+    """Lower corner of the workspace crop box, world frame [m]."""
+    crop_max: tuple[float, float, float] = (0.3, 0.3, 1.25)
+    """Upper corner of the workspace crop box, world frame [m]."""
+    n_points: int = 512
+    """P, points per camera after farthest-point sampling."""
+    camera_size: int = 128
+    """Square depth image side [pixels]."""
+    episode_length: int = 200
+    """Maximum control steps of an episode (20 Hz, so 200 steps = 10 s)."""
+    control_freq: float = 20.0
+    """Control rate [Hz]."""
+    success_hold: int = 5
+    """Recording stops after success has held for this many consecutive steps."""
+    object_keys: tuple[str, ...] = ()
+    """robosuite observation keys of the objects' positions (for tests and viewers)."""
+    env_kwargs: tuple[tuple[str, Any], ...] = field(default=())
+    """Extra keyword arguments to ``robosuite.make``."""
+
+    def __post_init__(self) -> None:
+        if self.n_points < 1:
+            raise ConfigError(f"n_points must be >= 1, got {self.n_points=}")
+        if not self.cameras:
+            raise ConfigError(f"a task needs at least one camera, got {self.cameras=}")
+        if any(lo >= hi for lo, hi in zip(self.crop_min, self.crop_max)):
+            raise ConfigError(f"crop box must have crop_min < crop_max per axis, got {self.crop_min=} {self.crop_max=}")
+        if self.episode_length < 1:
+            raise ConfigError(f"episode_length must be >= 1, got {self.episode_length=}")
+
+    @property
+    def crop_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo (3,), hi (3,))`` of the workspace crop box, world frame [m]."""
+        return np.asarray(self.crop_min, np.float64), np.asarray(self.crop_max, np.float64)
+
+    @property
+    def dt(self) -> float:
+        """Control period [s]."""
+        return 1.0 / self.control_freq
+
+    def point_cloud_keys(self) -> tuple[str, ...]:
+        """Observation keys of the point clouds, ``point_cloud_<camera>`` per camera."""
+        return tuple(f"point_cloud_{c}" for c in self.cameras)
+
+
+TASKS: dict[str, TaskSpec] = {
+    "lift": TaskSpec(
+        name="lift",
+        env_name="Lift",
+        n_points=512,
+        episode_length=200,
+        object_keys=("cube_pos",),
+    ),
+    "stack": TaskSpec(
+        name="stack",
+        env_name="Stack",
+        n_points=512,
+        episode_length=300,
+        object_keys=("cubeA_pos", "cubeB_pos"),
+    ),
+    "can": TaskSpec(
+        name="can",
+        env_name="PickPlaceCan",
+        crop_min=(-0.2, -0.55, 0.83),
+        crop_max=(0.4, 0.6, 1.25),
+        n_points=1024,
+        episode_length=400,
+        object_keys=("Can_pos",),
+    ),
+    "square": TaskSpec(
+        name="square",
+        env_name="NutAssemblySquare",
+        crop_min=(-0.3, -0.3, 0.825),
+        crop_max=(0.35, 0.35, 1.25),
+        n_points=1024,
+        episode_length=400,
+        object_keys=("SquareNut_pos",),
+    ),
+}
+DEFAULT_TASK = "lift"
+
+
+def get_task(name: str) -> TaskSpec:
+    """Look up a task by registry key; raise ``ConfigError`` listing the available keys."""
+    try:
+        return TASKS[name]
+    except KeyError:
+        raise ConfigError(f"unknown task {name!r}; available: {sorted(TASKS)}") from None
