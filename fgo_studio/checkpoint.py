@@ -40,8 +40,8 @@ def _versions() -> dict[str, str]:
 
     import fgo_studio
 
-    return {"fgo_studio": fgo_studio.__version__, "torch": torch.__version__,
-            "diffusers": diffusers.__version__, "python": platform.python_version()}
+    return {"fgo_studio": fgo_studio.__version__, "torch": str(torch.__version__),
+            "diffusers": str(diffusers.__version__), "python": platform.python_version()}
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:

@@ -7,7 +7,6 @@ normaliser buffers), used for evaluation and stored in checkpoints.
 
 from __future__ import annotations
 
-import copy
 from typing import Any
 
 import torch
@@ -29,7 +28,11 @@ class PolicyEMA:
 
         cfg = cfg or EMAConfig()
         self.cfg = cfg
-        self.model = copy.deepcopy(policy).eval().requires_grad_(False)
+        from fgo_studio.policies import make_policy
+
+        self.model = make_policy(policy.cfg).to(policy.device)
+        self.model.load_state_dict(policy.state_dict())
+        self.model.eval().requires_grad_(False)
         self._ema = EMAModel(
             self.model.parameters(), decay=cfg.max_decay, min_decay=0.0,
             use_ema_warmup=True, inv_gamma=1.0, power=cfg.power,

@@ -1,0 +1,159 @@
+"""DP3 and FGO policies: training loss, determinism, traces, batched branches, step count, bad input."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from fgo_studio.config import FrequencyGuidance, NoiseSchedulerConfig, PolicyConfig, make_policy_config
+from fgo_studio.errors import ConfigError, ObservationError
+from fgo_studio.frequency import low_pass
+from fgo_studio.policies import make_scheduler
+from fgo_studio.schedules import guidance_schedule
+
+from _policy_helpers import tiny_batch, tiny_config, tiny_obs, tiny_policy
+
+
+@pytest.mark.parametrize("name", ["dp3", "fgo"])
+@pytest.mark.parametrize("prediction", ["sample", "epsilon"])
+def test_loss_falls_when_overfitting(name, prediction):
+    policy = tiny_policy(name, scheduler=NoiseSchedulerConfig(prediction_type=prediction))
+    batch = tiny_batch(16)
+    opt = torch.optim.AdamW(policy.parameters(), lr=3e-3)
+    gen = torch.Generator().manual_seed(0)
+    losses = []
+    for _ in range(120):
+        loss = policy.compute_loss(batch, generator=gen)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    first, last = np.mean(losses[:10]), np.mean(losses[-10:])
+    assert last < 0.5 * first, (first, last)
+
+
+@pytest.mark.parametrize("name", ["dp3", "fgo"])
+def test_fixed_generator_fixed_chunk_and_trace_does_not_change_result(name):
+    policy = tiny_policy(name).eval()
+    obs = tiny_obs(2)
+    a = policy.predict_action(obs, generator=torch.Generator().manual_seed(7))
+    b = policy.predict_action(obs, generator=torch.Generator().manual_seed(7), trace=True)
+    c = policy.predict_action(obs, generator=torch.Generator().manual_seed(8))
+    assert torch.equal(a.action_pred, b.action_pred)
+    assert not torch.allclose(a.action_pred, c.action_pred)
+    assert a.action.shape == (2, 8, 4) and a.action_pred.shape == (2, 16, 4)
+    torch.testing.assert_close(a.action, a.action_pred[:, 1:9])
+    tr = b.trace
+    assert len(tr.steps) == 10 and tr.timesteps == list(range(90, -1, -10))
+    np.testing.assert_array_equal(tr.final_action, b.action_pred.numpy())
+    s = tr.steps[4]
+    for field in ("sample", "sample_base", "sample_fine", "output_base", "output_fine", "output", "pred_original"):
+        assert getattr(s, field).shape == (2, 16, 4), field
+    # the sample entering step i+1 is the scheduler's output of step i
+    assert not np.allclose(tr.steps[0].sample, tr.steps[1].sample)
+    np.testing.assert_allclose(tr.steps[0].sample_base, low_pass(tr.steps[0].sample, 3), atol=1e-5)
+    if name == "dp3":
+        assert tr.cutoffs == [16] * 10 and tr.weights == [1.0] * 10 and tr.n_network_evaluations == 10
+        np.testing.assert_array_equal(s.sample_fine, s.sample)
+    else:
+        assert tr.cutoffs == [3, 4, 6, 7, 9, 10, 12, 13, 15, 16] and tr.n_network_evaluations == 18
+        assert tr.steps[0].evaluated == ("base",) and tr.steps[-1].evaluated == ("fine",)
+        w = s.weight
+        np.testing.assert_allclose(s.output, (1 - w) * s.output_base + w * s.output_fine, atol=1e-6)
+        np.testing.assert_allclose(s.sample_fine, low_pass(s.sample, s.cutoff), atol=1e-5)
+
+
+def test_same_seed_same_initial_noise_for_dp3_and_fgo():
+    obs = tiny_obs(1)
+    t_dp3 = tiny_policy("dp3").predict_action(obs, torch.Generator().manual_seed(3), trace=True).trace
+    t_fgo = tiny_policy("fgo").predict_action(obs, torch.Generator().manual_seed(3), trace=True).trace
+    np.testing.assert_array_equal(t_dp3.initial_noise, t_fgo.initial_noise)
+    np.testing.assert_array_equal(t_dp3.steps[0].sample, t_fgo.steps[0].sample)
+
+
+def _naive_fgo(policy, obs, noise):
+    """Algorithm 2 written out plainly: both branches always, two passes, one scheduler per call."""
+    cfg = policy.cfg
+    sched = make_scheduler(cfg)
+    sched.set_timesteps(cfg.scheduler.num_inference_steps)
+    cond = policy.encode_obs(obs)
+    x = noise.clone()
+    b = x.shape[0]
+    for t, f_t, w in guidance_schedule([int(t) for t in sched.timesteps], cfg.guidance, cfg.horizon):
+        tt = torch.full((b,), t, dtype=torch.long)
+        e_base = policy.unet(low_pass(x, 3), tt, cond, torch.full((b,), 3))
+        e_fine = policy.unet(low_pass(x, f_t), tt, cond, torch.full((b,), f_t))
+        x = sched.step((1 - w) * e_base + w * e_fine, t, x).prev_sample
+    return policy.normalizer.unnormalize("action", x)
+
+
+@torch.no_grad()
+def test_batched_step_equals_naive_two_pass():
+    obs = tiny_obs(3)
+    noise = torch.randn(3, 16, 4, generator=torch.Generator().manual_seed(1))
+    results = {}
+    for mode in ("batched", "sequential"):
+        policy = tiny_policy("fgo", guidance=FrequencyGuidance(branch_mode=mode)).eval()
+        results[mode] = policy.predict_action(obs, initial_noise=noise).action_pred
+    naive = _naive_fgo(policy, obs, noise)
+    torch.testing.assert_close(results["batched"], naive, atol=1e-5, rtol=0)
+    torch.testing.assert_close(results["sequential"], naive, atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("name,k,evals", [("dp3", 10, 10), ("fgo", 10, 18), ("fgo", 4, 6), ("dp3", 7, 7)])
+def test_first_call_runs_exactly_k_steps(name, k, evals):
+    policy = tiny_policy(name, scheduler=NoiseSchedulerConfig(num_inference_steps=k)).eval()
+    calls = []
+    policy.unet.register_forward_hook(lambda m, i, o: calls.append(i[0].shape[0]))
+    out = policy.predict_action(tiny_obs(1), trace=False)
+    assert sum(calls) == evals  # batch-1 evaluations (a batched pair counts 2)
+    assert out.action_pred.shape == (1, 16, 4)
+    calls.clear()
+    tr = policy.predict_action(tiny_obs(1), trace=True).trace
+    assert len(tr.steps) == k and tr.n_network_evaluations == evals
+
+
+def test_ddpm_and_batched_auto_mode():
+    policy = tiny_policy("fgo", scheduler=NoiseSchedulerConfig(kind="ddpm", num_train_timesteps=20, num_inference_steps=20))
+    out = policy.predict_action(tiny_obs(1), generator=torch.Generator().manual_seed(0), trace=True)
+    assert len(out.trace.steps) == 20 and torch.isfinite(out.action_pred).all()
+    assert policy.branch_mode() == "sequential"  # auto on CPU
+
+
+def test_bad_observations_name_the_key_and_shape():
+    policy = tiny_policy("fgo")
+    obs = tiny_obs(2)
+    with pytest.raises(ObservationError, match=r"missing key 'agent_pos' of shape \(B, 2, 5\)"):
+        policy.predict_action({"point_cloud_front": obs["point_cloud_front"]})
+    with pytest.raises(ObservationError, match=r"'point_cloud_front' must have shape \(B, 2, 32, 3\), got \(2, 2, 31, 3\)"):
+        policy.predict_action({**obs, "point_cloud_front": obs["point_cloud_front"][:, :, :31]})
+    nan = obs["agent_pos"].clone()
+    nan[0, 1, 2] = float("nan")
+    with pytest.raises(ObservationError, match="'agent_pos' contains NaN"):
+        policy.predict_action({**obs, "agent_pos": nan})
+    with pytest.raises(ObservationError, match="'action' must have shape"):
+        policy.compute_loss({"obs": obs, "action": torch.zeros(2, 15, 4)})
+
+
+def test_unset_normaliser_raises():
+    from fgo_studio.policies import make_policy
+
+    policy = make_policy(tiny_config("dp3"))
+    with pytest.raises(ConfigError, match="not set"):
+        policy.predict_action(tiny_obs(1))
+
+
+def test_invalid_configs_name_the_value():
+    with pytest.raises(ValueError, match="f_base must be <= horizon"):
+        tiny_config(guidance=FrequencyGuidance(f_base=17))
+    with pytest.raises(ValueError, match=r"p_base must be in \[0, 1\], got self.p_base=1.5"):
+        FrequencyGuidance(p_base=1.5)
+    with pytest.raises(ValueError, match="n_action_steps"):
+        tiny_config(n_action_steps=16)
+    with pytest.raises(ValueError, match="unknown preset 'huge'"):
+        make_policy_config("fgo", {"agent_pos": (3,)}, 4, preset="huge")
+    with pytest.raises(ValueError, match=r"must have shape \(P, 3\)"):
+        make_policy_config("fgo", {"point_cloud_x": (10, 4)}, 4)
+    cfg = tiny_config("fgo")
+    assert PolicyConfig.from_dict(cfg.to_dict()) == cfg
