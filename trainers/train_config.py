@@ -1,0 +1,94 @@
+"""Training configuration (no torch here, so ``--help`` and the studio's forms load fast)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from fgo_studio.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Train a DP3 or FGO policy on a dataset; writes a run folder (docs/interfaces.md)."""
+
+    dataset: str = ""
+    """Path of the zarr dataset (made by 'fgo-studio generate')."""
+    out: str = "runs/train"
+    """Run folder: config.json, checkpoints/, events.jsonl, eval/."""
+    policy: Literal["fgo", "dp3"] = "fgo"
+    preset: Literal["cpu-small", "paper"] = "cpu-small"
+    """Network size preset (fgo_studio.config.NETWORK_PRESETS)."""
+    obs: Literal["lowdim", "pointcloud"] = "lowdim"
+    """lowdim: agent_pos + object_state; pointcloud: agent_pos + every point_cloud_* key."""
+    steps: int = 2000
+    """Optimiser steps in total (a resumed run continues up to this step)."""
+    batch_size: int = 64
+    """Samples per optimiser step and per process (DDP multiplies it by the world size)."""
+    lr: float = 1e-4
+    betas: tuple[float, float] = (0.95, 0.999)
+    weight_decay: float = 1e-6
+    warmup_steps: int | None = None
+    """LR warm-up steps of the cosine schedule; None = min(500, steps // 10)."""
+    grad_clip: float | None = None
+    """Clip the gradient norm to this value; None = no clipping."""
+    seed: int = 0
+    """Seeds the weights, the data order (a function of (seed, epoch)) and the diffusion noise."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    val_ratio: float = 0.1
+    """Fraction of episodes held out for the validation loss."""
+    val_every: int = 200
+    """Steps between validation losses (0 = never)."""
+    val_batches: int = 4
+    """Validation batches per validation (fixed noise seed, EMA weights)."""
+    ckpt_every: int = 500
+    """Steps between step_XXXXXXX.pt checkpoints (latest.pt is updated with each)."""
+    log_every: int = 10
+    """Steps between 'train' events."""
+    resume: bool = False
+    """Continue from OUT/checkpoints/latest.pt (model, EMA, optimiser, LR, RNG, step)."""
+    horizon: int = 16
+    n_obs_steps: int = 2
+    n_action_steps: int = 8
+    down_dims: tuple[int, ...] | None = None
+    """Override the preset's U-Net widths (tests use tiny ones)."""
+    num_inference_steps: int | None = None
+    """Override the number of DDIM inference steps (default 10)."""
+    obs_keys: tuple[str, ...] | None = None
+    """Explicit observation keys (overrides --obs)."""
+
+    def __post_init__(self) -> None:
+        if self.steps < 1:
+            raise ConfigError(f"steps must be >= 1, got {self.steps=}")
+        if self.batch_size < 1:
+            raise ConfigError(f"batch_size must be >= 1, got {self.batch_size=}")
+        if self.lr <= 0:
+            raise ConfigError(f"lr must be > 0, got {self.lr=}")
+        if self.warmup_steps is not None and self.warmup_steps < 0:
+            raise ConfigError(f"warmup_steps must be >= 0 or None, got {self.warmup_steps=}")
+        if self.grad_clip is not None and self.grad_clip <= 0:
+            raise ConfigError(f"grad_clip must be > 0 or None, got {self.grad_clip=}")
+        for name in ("val_every", "ckpt_every", "log_every", "val_batches"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.obs not in ("lowdim", "pointcloud"):
+            raise ConfigError(f"obs must be 'lowdim' or 'pointcloud', got {self.obs=}")
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ConfigError(f"device must be 'auto', 'cpu' or 'cuda', got {self.device=}")
+
+    @property
+    def effective_warmup(self) -> int:
+        return min(500, self.steps // 10) if self.warmup_steps is None else self.warmup_steps
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> "TrainConfig":
+        fields = {f.name for f in dataclasses.fields(TrainConfig)}
+        unknown = sorted(set(d) - fields)
+        if unknown:
+            raise ConfigError(f"unknown training config fields {unknown}; known: {sorted(fields)}")
+        d = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        return TrainConfig(**d)
