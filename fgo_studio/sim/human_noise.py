@@ -12,8 +12,8 @@ a field of :class:`HumanNoiseParams` (all amplitudes are in the world frame):
    clock stops.
 3. **Sporadic jerks.** With probability ``jerk_prob`` per step a random offset of norm
    ``jerk_m`` [m] jumps into the command and decays with time constant ``jerk_tau_steps``.
-4. **Overshoot and correct.** When the expert's commanded speed drops sharply (it arrives at a
-   waypoint), with probability ``overshoot_prob`` the command runs on along the arrival
+4. **Overshoot and correct.** When the expert's commanded speed falls below 1 mm/step after a
+   move faster than 4 mm/step (it arrives at a waypoint), with probability ``overshoot_prob`` the command runs on along the arrival
    direction by ``overshoot_m`` [m] and then comes back with time constant ``overshoot_tau_steps``.
 
 The gripper command is only delayed (by pauses), never jittered. Parameters round-trip through
@@ -34,6 +34,11 @@ from scipy.spatial.transform import Rotation
 
 from fgo_studio.errors import ConfigError
 from fgo_studio.sim.actions import make_abs10, split_abs10
+
+_MOVE_M_PER_STEP = 0.004
+"""A commanded speed above this [m/step] counts as a move (0.08 m/s at 20 Hz)."""
+_ARRIVE_M_PER_STEP = 0.001
+"""After a move, a commanded speed below this [m/step] counts as arriving at a waypoint."""
 
 
 @dataclass(frozen=True)
@@ -138,7 +143,7 @@ class HumanNoise:
         self._pause_left = 0
         self._last_out: np.ndarray | None = None
         self._last_clean_pos: np.ndarray | None = None
-        self._last_clean_vel = np.zeros(3)
+        self._moving_dir: np.ndarray | None = None
         self.events = {"pauses": 0, "jerks": 0, "overshoots": 0}
 
     def pausing(self) -> bool:
@@ -170,15 +175,17 @@ class HumanNoise:
         """The operator's version ``(10,)`` of the expert's command ``clean`` ``(10,)``."""
         p = self.params
         pos, R, g = split_abs10(clean)
-        # overshoot: detect arrival (sharp drop of the commanded speed)
+        # overshoot: an arrival is the commanded speed falling below ARRIVE after a move faster than MOVE
         if self._last_clean_pos is not None:
             vel = pos - self._last_clean_pos
-            v_prev = float(np.linalg.norm(self._last_clean_vel))
-            if v_prev > 0.004 and np.linalg.norm(vel) < 0.3 * v_prev and p.overshoot_m > 0:
-                if self.rng.random() < p.overshoot_prob:
-                    self._over = self._over + p.overshoot_m * self._last_clean_vel / v_prev
+            speed = float(np.linalg.norm(vel))
+            if speed > _MOVE_M_PER_STEP:
+                self._moving_dir = vel / speed
+            elif speed < _ARRIVE_M_PER_STEP and self._moving_dir is not None:
+                if p.overshoot_m > 0 and self.rng.random() < p.overshoot_prob:
+                    self._over = self._over + p.overshoot_m * self._moving_dir
                     self.events["overshoots"] += 1
-            self._last_clean_vel = vel
+                self._moving_dir = None
         self._last_clean_pos = pos.copy()
         # jerk
         if p.jerk_prob > 0 and self.rng.random() < p.jerk_prob:
