@@ -59,8 +59,9 @@ class ReplayStore:
     def __init__(self, path: str, mode: str, _lock_fd: int | None = None) -> None:
         self.path = os.fspath(path)
         self.mode = mode
-        self._lock_fd = _lock_fd
+        self._lock_fd = None
         self._load()
+        self._lock_fd = _lock_fd  # only once valid, so a failed open does not close it twice
 
     # ------------------------------------------------------------------ opening
     @classmethod
@@ -325,7 +326,7 @@ class ReplayStore:
         ch = chunk_steps(key, step_shape, dtype.itemsize)
         return data.zeros(key, shape=(length, *step_shape), chunks=(ch, *step_shape), dtype=dtype)
 
-    def append_episode(self, episode: Mapping[str, np.ndarray]) -> int:
+    def append_episode(self, episode: Mapping[str, np.ndarray], attrs_update: Mapping[str, Any] | None = None) -> int:
         """Append one episode atomically; returns its index.
 
         Args:
@@ -333,8 +334,14 @@ class ReplayStore:
                 ``action`` and ``state``; after the first episode the keys must match the store's
                 (keys listed in ``derived_keys`` — rendered observations — may be left out and
                 become partial, to be rendered later).
+            attrs_update: user attributes written in the same commit (e.g. generation progress),
+                so they change exactly when the episode appears.
         """
         self._require_writer()
+        attrs_extra = dict(attrs_update or {})
+        bad = [k for k in attrs_extra if k in ("schema_version", "n_episodes", "keys", "partial", "partial_info")]
+        if bad:
+            raise DatasetError(f"attributes {bad} are owned by the store")
         ep = {k: np.asarray(v) for k, v in episode.items()}
         missing = [k for k in REQUIRED_KEYS if k not in ep]
         if missing:
@@ -386,16 +393,17 @@ class ReplayStore:
         for k in list(keys):
             if k in partial:
                 keys.pop(k)
-        self._commit(n_episodes=self._n + 1, keys=keys, partial=partial)
+        self._commit(**attrs_extra, n_episodes=self._n + 1, keys=keys, partial=partial)
         self._ends = np.append(self._ends, np.int64(stop))
         return self._n - 1
 
     # --- rendered (derived) keys, filled episode by episode -------------------
-    def begin_derived_key(self, key: str, step_shape: tuple[int, ...], dtype: Any = np.float32) -> int:
+    def begin_derived_key(self, key: str, step_shape: tuple[int, ...], dtype: Any = np.float32, restart: bool = False) -> int:
         """Start (or resume) a rendered key; returns the first episode it still lacks.
 
         A key already complete with the same shape and dtype returns ``n_episodes``; with another
-        shape it is dropped and started again (re-render with other cameras or point counts).
+        shape (or ``restart=True``) it is dropped and started again (re-render with other cameras
+        or point counts).
         """
         self._require_writer()
         dtype = np.dtype(dtype)
@@ -404,9 +412,9 @@ class ReplayStore:
             raise DatasetError(f"key {key!r} must have dtype {want}, got {dtype}")
         info = {"dtype": dtype.str, "shape": list(step_shape)}
         pinfo = dict(self._attrs.get("partial_info", {}))
-        if key in self._keys and self._keys[key] == info:
+        if key in self._keys and self._keys[key] == info and not restart:
             return self._n
-        if key in self._partial and pinfo.get(key) == info:
+        if key in self._partial and pinfo.get(key) == info and not restart:
             return self._partial[key]
         keys, partial = dict(self._keys), dict(self._partial)
         keys.pop(key, None)

@@ -1,0 +1,146 @@
+"""CLI commands of the data layer: ``generate``, ``dataset info``, ``dataset render``,
+``dataset import-robosuite`` (entry points in ``pyproject.toml``).
+
+Each is ``main(argv, prog) -> int`` with a frozen dataclass parsed by tyro; heavy modules are
+imported inside. Bad input raises ``DatasetError``/``ConfigError``, which the front door prints
+as one line (exit code 2).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Literal
+
+import tyro
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """Record scripted-expert demonstrations into a zarr dataset (run again to resume)."""
+
+    task: str = "lift"
+    """Task name (fgo_studio.sim.TASKS) with a scripted expert: lift, stack."""
+    episodes: int = 50
+    """Total successful episodes the dataset should hold."""
+    noise: Literal["human", "none"] = "none"
+    """'human' adds the human-likeness noise model to the expert's commands."""
+    seed: int = 0
+    """Base seed; episode i uses a seed derived from (seed, i, attempt)."""
+    out: str = "data/lift.zarr"
+    """Dataset folder (created, or resumed when it exists)."""
+    obs: Literal["pointcloud", "lowdim", "none"] = "lowdim"
+    """Observations recorded live: point clouds (slow on CPU), low-dim only, or none (render later)."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+@dataclass(frozen=True)
+class InfoConfig:
+    """Show a dataset's episodes, steps, keys and shapes, task and noise."""
+
+    path: tyro.conf.Positional[str]
+    """Dataset folder."""
+    json: bool = False
+    """Also print one machine-readable JSON line (the last stdout line)."""
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Rebuild observations (point clouds, proprioception) of a dataset from its stored states; resumes."""
+
+    path: tyro.conf.Positional[str]
+    """Dataset folder."""
+    cameras: tuple[str, ...] = ()
+    """Camera names (default: the task's cameras)."""
+    points: int = 0
+    """Points per camera (0 = the task's default)."""
+    camera_size: int = 0
+    """Depth image side in pixels (0 = the task's default)."""
+    obs: Literal["pointcloud", "lowdim"] = "pointcloud"
+    """'pointcloud' renders agent_pos and point_cloud_<camera>; 'lowdim' agent_pos and object_state."""
+    force: bool = False
+    """Render again keys that are already complete with the same shape."""
+    progress: bool = True
+
+
+@dataclass(frozen=True)
+class ImportConfig:
+    """Import a robosuite demo.hdf5 (collect_human_demonstrations) into a zarr dataset."""
+
+    demo: tyro.conf.Positional[str]
+    """robosuite demo.hdf5 file."""
+    out: tyro.conf.Positional[str]
+    """Dataset folder to create (or resume)."""
+    obs: Literal["lowdim", "pointcloud", "none"] = "lowdim"
+    """Observations rebuilt while importing (point clouds can also be rendered later)."""
+    progress: bool = True
+
+
+def describe(path: str) -> dict:
+    """Summary of the dataset at ``path`` as a JSON-ready dict (raises ``DatasetError``)."""
+    from fgo_studio.data.store import ReplayStore
+
+    s = ReplayStore.open(path, mode="r")
+    lengths = s.episode_lengths
+    keys = {}
+    for k in s.keys():
+        shape, dtype = s.key_info(k)
+        keys[k] = {"shape": list(shape), "dtype": str(dtype)}
+    a = s.attrs
+    return {
+        "path": path, "task": a.get("task"), "source": a.get("source"), "noise": a.get("noise", {}).get("kind"),
+        "control_rate": a.get("control_rate"), "action_space": a.get("action_space"),
+        "schema_version": a.get("schema_version"), "n_episodes": s.n_episodes, "n_steps": s.n_steps,
+        "episode_length": {"min": int(lengths.min()) if len(lengths) else 0, "max": int(lengths.max()) if len(lengths) else 0,
+                           "mean": float(lengths.mean()) if len(lengths) else 0.0},
+        "keys": keys, "partial_keys": s.partial_keys(),
+    }
+
+
+def info_main(argv: list[str], prog: str) -> int:
+    cfg = tyro.cli(InfoConfig, args=argv, prog=prog)
+    d = describe(cfg.path)
+    rows = [("path", d["path"]), ("task", d["task"]), ("source", d["source"]), ("noise", d["noise"]),
+            ("control rate [Hz]", d["control_rate"]), ("action space", d["action_space"]),
+            ("schema version", d["schema_version"]), ("episodes", d["n_episodes"]), ("steps", d["n_steps"]),
+            ("episode length min/mean/max", f"{d['episode_length']['min']} / {d['episode_length']['mean']:.1f} / {d['episode_length']['max']}")]
+    w = max(len(r[0]) for r in rows)
+    for name, val in rows:
+        print(f"{name:<{w}}  {val}")
+    print("\nkey" + " " * 29 + "shape per step      dtype")
+    for k, v in d["keys"].items():
+        print(f"{k:<32}{str(tuple(v['shape'])):<20}{v['dtype']}")
+    for k, n in d["partial_keys"].items():
+        print(f"{k:<32}(partial: {n} of {d['n_episodes']} episodes rendered)")
+    if cfg.json:
+        print(json.dumps(d))
+    return 0
+
+
+def generate_main(argv: list[str], prog: str) -> int:
+    cfg = tyro.cli(GenerateConfig, args=argv, prog=prog)
+    from fgo_studio.data.generate import generate_dataset
+
+    r = generate_dataset(cfg.task, cfg.episodes, cfg.noise, cfg.seed, cfg.out, cfg.obs, progress=cfg.progress)
+    print(f"{r['path']}: {r['n_episodes']} episodes ({r['new_episodes']} new, {r['failed_attempts']} failed expert attempts not saved)")
+    return 0
+
+
+def render_main(argv: list[str], prog: str) -> int:
+    cfg = tyro.cli(RenderConfig, args=argv, prog=prog)
+    from fgo_studio.data.render import render_dataset
+
+    done = render_dataset(cfg.path, cfg.cameras or None, cfg.points or None, cfg.camera_size or None, cfg.obs,
+                          force=cfg.force, progress=cfg.progress)
+    print(f"{cfg.path}: rendered " + (", ".join(f"{k} ({n} episodes)" for k, n in done.items() if n) or "nothing new (all keys complete)"))
+    return 0
+
+
+def import_main(argv: list[str], prog: str) -> int:
+    cfg = tyro.cli(ImportConfig, args=argv, prog=prog)
+    from fgo_studio.data.import_robosuite import import_robosuite
+
+    r = import_robosuite(cfg.demo, cfg.out, obs_mode=cfg.obs, progress=cfg.progress)
+    print(f"{r['path']}: {r['n_episodes']} episodes of task {r['task']!r} ({r['new_episodes']} new)")
+    return 0

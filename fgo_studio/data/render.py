@@ -1,0 +1,124 @@
+"""States → observations: rebuild point clouds and proprioception of a dataset from ``state``.
+
+Recording can run at the full control rate without rendering; this pass renders afterwards,
+and can re-render a dataset with other cameras or point counts. Every rendered key is written
+episode by episode and committed after each episode (``ReplayStore.write_derived_episode``),
+so an interrupted render resumes at the first episode a key still lacks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, Literal, Sequence
+
+import numpy as np
+
+from fgo_studio.errors import DatasetError
+from fgo_studio.data.store import ReplayStore
+
+RenderMode = Literal["pointcloud", "lowdim"]
+
+
+def render_spec(task: str, cameras: Sequence[str] | None = None, n_points: int | None = None, camera_size: int | None = None):
+    """The task's :class:`~fgo_studio.sim.tasks.TaskSpec` with cameras, point count or image side overridden."""
+    from fgo_studio.errors import ConfigError
+    from fgo_studio.sim.tasks import get_task
+
+    try:
+        spec = get_task(task)
+    except ConfigError as e:
+        raise DatasetError(f"the dataset's task cannot be rendered: {e}") from e
+    changes = {}
+    if cameras:
+        changes["cameras"] = tuple(cameras)
+    if n_points:
+        changes["n_points"] = int(n_points)
+    if camera_size:
+        changes["camera_size"] = int(camera_size)
+    try:
+        return dataclasses.replace(spec, **changes) if changes else spec
+    except ConfigError as e:
+        raise DatasetError(f"bad render settings: {e}") from e
+
+
+def observe_states(env, states: np.ndarray, on_step: Callable[[], None] | None = None) -> dict[str, np.ndarray]:
+    """Observations of every state: ``states (T, S) float64`` → ``{key: (T, *shape)}``.
+
+    ``env`` is a :class:`fgo_studio.sim.env.SimEnv`; its pipeline decides the keys. Also returns
+    ``joint_pos (T, 7) float64``.
+    """
+    frames: dict[str, list[np.ndarray]] = {}
+    for s in states:
+        env.set_state(s)
+        obs = env.observe()
+        obs["joint_pos"] = env.joint_positions()
+        for k, v in obs.items():
+            frames.setdefault(k, []).append(v)
+        if on_step is not None:
+            on_step()
+    return {k: np.stack(v) for k, v in frames.items()}
+
+
+def render_dataset(
+    path: str,
+    cameras: Sequence[str] | None = None,
+    n_points: int | None = None,
+    camera_size: int | None = None,
+    obs_mode: RenderMode = "pointcloud",
+    force: bool = False,
+    progress: bool = True,
+) -> dict[str, int]:
+    """Render the observation keys of every episode of the dataset at ``path`` from ``state``.
+
+    Args:
+        path: the dataset (opened for append).
+        cameras: camera names (default: the task's); keys are ``point_cloud_<camera>``.
+        n_points: P per camera (default: the task's).
+        camera_size: depth image side [pixels] (default: the task's).
+        obs_mode: ``"pointcloud"`` renders ``agent_pos`` and the clouds; ``"lowdim"`` renders
+            ``agent_pos`` and ``object_state``.
+        force: render again even where a key is complete with the same shape.
+        progress: show a tqdm bar over steps.
+
+    Returns ``{key: episodes rendered in this call}``.
+    """
+    from tqdm import tqdm
+
+    from fgo_studio.errors import ConfigError, ObservationError
+    from fgo_studio.data.sim_env import MODEL_SEED, make_dataset_env
+
+    with ReplayStore.open(path, mode="a") as store:
+        spec = render_spec(store.attrs["task"], cameras, n_points, camera_size)
+        if store.n_episodes == 0:
+            return {}
+        try:
+            env = make_dataset_env(spec, obs_mode=obs_mode, model_seed=int(store.attrs.get("model_seed", MODEL_SEED)))
+        except (ConfigError, ObservationError) as e:
+            raise DatasetError(f"cannot build the renderer for task {spec.name!r}: {e}") from e
+        try:
+            shapes = dict(env.obs_shapes)
+            start: dict[str, int] = {}
+            for key, shape in shapes.items():
+                if force:
+                    store.begin_derived_key(key, shape, np.float32, restart=True)
+                start[key] = store.begin_derived_key(key, shape, np.float32)
+            store.update_attrs(render={"obs_mode": obs_mode, "cameras": list(spec.cameras), "n_points": spec.n_points,
+                                       "camera_size": spec.camera_size})
+            first = min(start.values())
+            lengths = store.episode_lengths
+            done = {k: 0 for k in shapes}
+            bar = tqdm(total=int(lengths[first:].sum()), unit="step", desc="render", disable=not progress)
+            for i in range(first, store.n_episodes):
+                todo = [k for k in shapes if start[k] <= i]
+                states = store.get_episode(i, ["state"])["state"]
+                try:
+                    obs = observe_states(env, states, on_step=lambda: bar.update(1))
+                except ConfigError as e:  # a state of another model
+                    raise DatasetError(f"episode {i}: stored states do not fit task {spec.name!r}: {e}") from e
+                for k in todo:
+                    store.write_derived_episode(k, i, obs[k])
+                    done[k] += 1
+            bar.close()
+        finally:
+            env.close()
+    return done

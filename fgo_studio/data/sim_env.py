@@ -1,0 +1,34 @@
+"""Build simulator envs for datasets with a reproducible model.
+
+robosuite draws some model parameters when the env is constructed (Lift's cube size, for
+example) from NumPy's global generator, and those are not part of the flattened MuJoCo state.
+Rendering a dataset's states in another process therefore needs the same model: every env the
+data layer builds is constructed with the global generator seeded with ``MODEL_SEED`` (stored
+in the dataset as the ``model_seed`` attribute), then the generator is restored.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MODEL_SEED = 0
+"""Seed of NumPy's global generator while robosuite builds the model."""
+
+
+def make_dataset_env(spec, obs_mode: str = "lowdim", model_seed: int = MODEL_SEED, render: bool | None = None):
+    """:func:`fgo_studio.sim.env.make_env` with the model drawn from ``model_seed``.
+
+    Args:
+        spec: a :class:`~fgo_studio.sim.tasks.TaskSpec` or task name.
+        obs_mode: ``"lowdim"`` or ``"pointcloud"``.
+        model_seed: seed of the model's random parameters (the dataset's ``model_seed``).
+        render: force the depth renderer on/off.
+    """
+    from fgo_studio.sim.env import make_env
+
+    saved = np.random.get_state()
+    np.random.seed(int(model_seed) % (2**32))
+    try:
+        return make_env(spec, obs_mode=obs_mode, seed=None, render=render)
+    finally:
+        np.random.set_state(saved)
