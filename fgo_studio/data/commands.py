@@ -31,6 +31,10 @@ class GenerateConfig:
     """Dataset folder (created, or resumed when it exists)."""
     obs: Literal["pointcloud", "lowdim", "none"] = "lowdim"
     """Observations recorded live: point clouds (slow on CPU), low-dim only, or none (render later)."""
+    points: int = 0
+    """Points per camera with --obs pointcloud (0 = the task's default)."""
+    camera_size: int = 0
+    """Depth image side in pixels with --obs pointcloud (0 = the task's default)."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -122,7 +126,8 @@ def generate_main(argv: list[str], prog: str) -> int:
     cfg = tyro.cli(GenerateConfig, args=argv, prog=prog)
     from fgo_studio.data.generate import generate_dataset
 
-    r = generate_dataset(cfg.task, cfg.episodes, cfg.noise, cfg.seed, cfg.out, cfg.obs, progress=cfg.progress)
+    r = generate_dataset(cfg.task, cfg.episodes, cfg.noise, cfg.seed, cfg.out, cfg.obs, progress=cfg.progress,
+                         n_points=cfg.points or None, camera_size=cfg.camera_size or None)
     print(f"{r['path']}: {r['n_episodes']} episodes ({r['new_episodes']} new, {r['failed_attempts']} failed expert attempts not saved)")
     return 0
 

@@ -49,6 +49,9 @@ def generate_dataset(
     out: str | os.PathLike = "data/lift.zarr",
     obs_mode: GenObsMode = "lowdim",
     progress: bool = True,
+    cameras: tuple[str, ...] | None = None,
+    n_points: int | None = None,
+    camera_size: int | None = None,
 ) -> dict[str, Any]:
     """Record ``episodes`` successful expert episodes into the store at ``out`` (resumes).
 
@@ -62,6 +65,8 @@ def generate_dataset(
             ``"lowdim"`` keeps ``agent_pos`` and ``object_state``; ``"none"`` stores only
             ``state``, actions, ``joint_pos`` and ``timestamp`` (render later).
         progress: show a tqdm bar over episodes.
+        cameras, n_points, camera_size: override the task's point-cloud settings
+            (``obs_mode="pointcloud"`` only; recorded in the ``render`` attribute).
 
     Returns ``{"path", "n_episodes", "new_episodes", "failed_attempts"}``.
     """
@@ -76,7 +81,10 @@ def generate_dataset(
         raise ConfigError(f"episodes must be >= 1, got {episodes=}")
     if obs_mode not in ("pointcloud", "lowdim", "none"):
         raise ConfigError(f"obs_mode must be 'pointcloud', 'lowdim' or 'none', got {obs_mode!r}")
-    spec = get_task(task)
+    from fgo_studio.data.render import render_spec
+
+    get_task(task)  # ConfigError listing the tasks
+    spec = render_spec(task, cameras, n_points, camera_size)
     expert = make_expert(task)
     noise_model, noise_attrs = _noise(noise)
     settings = {"seed": int(seed), "obs_mode": obs_mode, "expert": type(expert).__name__}
@@ -96,6 +104,8 @@ def generate_dataset(
             "source": "scripted", "noise": noise_attrs, "model_seed": MODEL_SEED,
             "episode_length": spec.episode_length,
             "generation": {**settings, "episode_seeds": [], "failed_attempts": 0},
+            **({"render": {"obs_mode": "pointcloud", "cameras": list(spec.cameras), "n_points": spec.n_points,
+                           "camera_size": spec.camera_size}} if obs_mode == "pointcloud" else {}),
         })
     with store:
         gen = dict(store.attrs["generation"])

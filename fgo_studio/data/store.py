@@ -360,8 +360,12 @@ class ReplayStore:
                     f"episode keys do not match the dataset: missing {[k for k in lacking if k not in derived]}, "
                     f"unexpected {extra}; dataset keys: {sorted(keys)}"
                 )
+            pinfo = dict(self._attrs.get("partial_info", {}))
             for k in lacking:  # a rendered key: demote to partial, render resumes from here
                 partial[k] = self._n
+                pinfo[k] = keys[k]
+            if lacking:
+                attrs_extra["partial_info"] = pinfo
             for k in set(ep) & set(partial):
                 ep.pop(k)  # partial keys are filled by render, in episode order
         for k, v in ep.items():
