@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 from dataclasses import dataclass
-from typing import Annotated, Literal
+from typing import Literal
 
 import tyro
 
@@ -50,6 +50,8 @@ class EvalArgs:
     device: Literal["auto", "cpu", "cuda"] = "cpu"
     max_steps: int | None = None
     """Cap on control steps per episode (default: the task's episode length)."""
+    threads: int | None = None
+    """torch CPU threads (None = torch's default; 1 is often faster on a busy CPU)."""
 
 
 def eval_main(argv: list[str], prog: str) -> int:

@@ -20,7 +20,9 @@ def synthetic_episode(T: int, rng: np.random.Generator) -> dict[str, np.ndarray]
     freqs = rng.uniform(0.1, 1.0, size=(3, ACTION_DIM))
     phases = rng.uniform(0, 2 * np.pi, size=(3, ACTION_DIM))
     amps = rng.uniform(0.05, 0.3, size=(3, ACTION_DIM))
-    action = (amps[None] * np.sin(2 * np.pi * freqs[None] * t[:, None, None] + phases[None])).sum(1)
+    # around a Panda-like home pose: eef at (-0.1, 0, 1.0) m pointing down, gripper open
+    home = np.array([-0.1, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, -1.0, 0.0, -0.5])
+    action = home + (amps[None] * np.sin(2 * np.pi * freqs[None] * t[:, None, None] + phases[None])).sum(1)
     W = rng.standard_normal((ACTION_DIM, AGENT_POS_DIM)) * 0.5
     agent_pos = action @ W + 0.01 * rng.standard_normal((T, AGENT_POS_DIM))
     object_state = np.tile(rng.uniform(-0.2, 0.2, OBJECT_STATE_DIM), (T, 1)) + 0.01 * rng.standard_normal((T, OBJECT_STATE_DIM))

@@ -168,6 +168,8 @@ def train(cfg: TrainConfig, cancel: CancelToken | None = None, stop_at: int | No
     from fgo_studio.policies import make_policy
 
     cancel = cancel or CancelToken()
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
     info: DistInfo = setup(cfg.device)
     dev = info.device
     run = RunFolder(cfg.out)
@@ -241,7 +243,7 @@ def train(cfg: TrainConfig, cancel: CancelToken | None = None, stop_at: int | No
 
     if info.is_main:
         write_json_atomic(run.config, {
-            "train": cfg.to_dict(), "policy": pcfg.to_dict(), "obs_keys": keys, "world_size": info.world_size,
+            "train": cfg.to_dict(), "policy": pcfg.to_dict(), "task": store.attrs.get("task"), "obs_keys": keys, "world_size": info.world_size,
             "dataset": {"path": os.path.abspath(cfg.dataset), "n_episodes": store.n_episodes,
                         "train_episodes": train_eps, "val_episodes": val_eps, "n_windows": len(ds)},
         })

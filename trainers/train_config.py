@@ -36,6 +36,8 @@ class TrainConfig:
     seed: int = 0
     """Seeds the weights, the data order (a function of (seed, epoch)) and the diffusion noise."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
+    threads: int | None = None
+    """torch CPU threads (None = torch's default). On a shared or busy CPU, 1 is often much faster."""
     val_ratio: float = 0.1
     """Fraction of episodes held out for the validation loss."""
     val_every: int = 200

@@ -1,0 +1,236 @@
+"""Evaluation on the simulation tasks: seeded rollouts, success, smoothness and latency.
+
+Episode ``i`` of an evaluation uses seed ``seed + i`` both for the initial object placement and
+for the policy's sampling noise, so several checkpoints are evaluated on the SAME seeds and a
+fixed seed gives the same rollout.
+
+A rollout keeps a rolling history of ``To = n_obs_steps`` observation frames (the first frame
+is repeated until the history is full), asks the controller (``trainers.baselines``) for the
+next actions (``Ta = n_action_steps`` per chunk for the plain policy and the low-pass baseline,
+one per step for temporal ensembling), executes them, and stops at the first success or after
+the task's episode length.
+
+Per episode: ``success``, ``length`` (control steps), ``atv`` (action units per step, over the
+first 32 executed commands), ``jerk_rms`` (rad/s³, from the joint positions at control steps
+0..31, Δt = 1/20 s) and ``latency_ms`` (mean inference time per controller call). Aggregates
+are mean ± std over episodes. Results go to a JSON file (written atomically) and, as an
+``eval`` event, into the ``events.jsonl`` of each checkpoint's run folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from fgo_studio.config import is_point_cloud_key
+from fgo_studio.errors import ConfigError, ObservationError
+from fgo_studio.metrics import APPROACH_STEPS, CONTROL_DT, atv, format_mean_std, jerk_rms, mean_std
+from trainers.run_folder import EventLog, read_json, write_json_atomic
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """What to evaluate and how."""
+
+    checkpoints: tuple[str, ...] = ()
+    episodes: int = 50
+    seed: int = 0
+    baseline: Literal["none", "lowpass4", "lowpass8", "ensemble"] = "none"
+    out: str = "results.json"
+    task: str | None = None
+    obs: Literal["auto", "lowdim", "pointcloud"] = "auto"
+    device: Literal["auto", "cpu", "cuda"] = "cpu"
+    max_steps: int | None = None
+    threads: int | None = None
+    """torch CPU threads (None = torch's default)."""
+
+    def __post_init__(self) -> None:
+        if not self.checkpoints:
+            raise ConfigError("give at least one checkpoint to evaluate")
+        if self.episodes < 1:
+            raise ConfigError(f"episodes must be >= 1, got {self.episodes=}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ConfigError(f"max_steps must be >= 1, got {self.max_steps=}")
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> "EvalConfig":
+        fields = {f.name for f in dataclasses.fields(EvalConfig)}
+        unknown = sorted(set(d) - fields)
+        if unknown:
+            raise ConfigError(f"unknown evaluation config fields {unknown}; known: {sorted(fields)}")
+        d = dict(d)
+        if "checkpoints" in d:
+            d["checkpoints"] = tuple(d["checkpoints"])
+        return EvalConfig(**d)
+
+
+def run_task_of(checkpoint: str | os.PathLike) -> str | None:
+    """The task recorded in the checkpoint's run folder (``RUN/config.json``), if any."""
+    cfg = Path(checkpoint).resolve().parent.parent / "config.json"
+    if cfg.exists():
+        try:
+            return read_json(cfg).get("task")
+        except Exception:  # noqa: BLE001 - a broken side file must not stop an evaluation
+            return None
+    return None
+
+
+def rollout(env: Any, controller: Any, obs_keys: list[str], n_obs_steps: int, seed: int, max_steps: int, device: Any = "cpu") -> dict[str, Any]:
+    """One seeded episode; returns its metrics (see the module docstring)."""
+    import torch
+
+    obs = env.reset(seed=seed)
+    missing = [k for k in obs_keys if k not in obs]
+    if missing:
+        raise ObservationError(f"the policy needs observation keys {missing}; the env gives {sorted(obs)}")
+    hist = deque([obs] * n_obs_steps, maxlen=n_obs_steps)
+    controller.reset()
+    gen = torch.Generator(device=device).manual_seed(int(seed))
+    actions: list[np.ndarray] = []
+    joints = [env.joint_positions()]
+    latencies: list[float] = []
+    success, t = False, 0
+    while t < max_steps and not success:
+        o = {k: torch.from_numpy(np.stack([h[k] for h in hist]).astype(np.float32))[None].to(device) for k in obs_keys}
+        t0 = time.perf_counter()
+        acts = controller.plan(o, generator=gen)
+        latencies.append((time.perf_counter() - t0) * 1e3)
+        for a in acts:
+            obs, info = env.step(a)
+            t += 1
+            hist.append(obs)
+            actions.append(np.asarray(a, dtype=np.float64))
+            joints.append(env.joint_positions())
+            if info["success"]:
+                success = True
+            if success or t >= max_steps:
+                break
+    return {
+        "seed": int(seed),
+        "success": bool(success),
+        "length": int(t),
+        "atv": atv(np.stack(actions), window=APPROACH_STEPS),
+        "jerk_rms": jerk_rms(np.stack(joints), dt=CONTROL_DT, window=APPROACH_STEPS),
+        "latency_ms": float(np.mean(latencies)),
+        "n_plans": len(latencies),
+    }
+
+
+def aggregate(episodes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Mean ± std over episodes of success (0/1), length, ATV, JerkRMS and latency."""
+    return {
+        "success_rate": mean_std([float(e["success"]) for e in episodes]),
+        "length": mean_std([e["length"] for e in episodes]),
+        "atv": mean_std([e["atv"] for e in episodes]),
+        "jerk_rms": mean_std([e["jerk_rms"] for e in episodes]),
+        "latency_ms": mean_std([e["latency_ms"] for e in episodes]),
+    }
+
+
+def evaluate_policy(policy: Any, env: Any, seeds: list[int], baseline: str = "none", max_steps: int | None = None,
+                    progress: Any = None, cancel: Any = None) -> list[dict[str, Any]]:
+    """Roll out ``policy`` (wrapped by ``baseline``) once per seed; returns per-episode metrics."""
+    from trainers.baselines import make_controller
+
+    cfg = policy.cfg if hasattr(policy, "cfg") else policy.config
+    controller = make_controller(policy, baseline)
+    steps = int(max_steps or env.spec.episode_length)
+    out = []
+    for s in seeds:
+        if cancel is not None and cancel.cancelled:
+            break
+        out.append(rollout(env, controller, list(cfg.obs_shape_dict), cfg.n_obs_steps, s, steps, device=policy.device))
+        if progress is not None:
+            progress(out[-1])
+    return out
+
+
+def run_eval(cfg: EvalConfig, cancel: Any = None, run_dir: str | os.PathLike | None = None, progress: bool = True) -> dict[str, Any]:
+    """Evaluate every checkpoint of ``cfg`` on the same seeds; write and return the results dict."""
+    import torch
+    from tqdm.auto import tqdm
+
+    from fgo_studio.checkpoint import load_checkpoint
+    from fgo_studio.sim import make_env
+    from trainers.distributed import resolve_device
+
+    device = resolve_device(cfg.device)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    loaded = [load_checkpoint(p, map_location=device) for p in cfg.checkpoints]  # fail early on a bad file
+    uses_pc = [any(is_point_cloud_key(k) for k in ck.config.obs_shape_dict) for ck in loaded]
+    obs_mode = cfg.obs if cfg.obs != "auto" else ("pointcloud" if any(uses_pc) else "lowdim")
+    task = cfg.task or run_task_of(cfg.checkpoints[0]) or "lift"
+    if task == "synthetic":
+        task = "lift"  # synthetic test data mirrors Lift's observation shapes
+    seeds = [cfg.seed + i for i in range(cfg.episodes)]
+    log = EventLog(Path(run_dir) / "events.jsonl") if run_dir else None
+    torch.set_grad_enabled(False)
+    env = make_env(task, obs_mode=obs_mode, seed=seeds[0])
+    results: dict[str, Any] = {"task": task, "obs_mode": obs_mode, "baseline": cfg.baseline, "seeds": seeds,
+                               "episodes": cfg.episodes, "device": str(device), "time": time.time(), "checkpoints": []}
+    try:
+        total = len(loaded) * len(seeds)
+        bar = tqdm(total=total, desc="eval", disable=not progress or None, dynamic_ncols=True)
+        done = [0]
+
+        for path, ck in zip(cfg.checkpoints, loaded):
+            def tick(ep: dict[str, Any], path: str = path) -> None:
+                done[0] += 1
+                bar.update(1)
+                if log:
+                    log.write("eval", done[0], checkpoint=str(path), progress=done[0] / total, episode=ep)
+
+            eps = evaluate_policy(ck.policy, env, seeds, cfg.baseline, cfg.max_steps, progress=tick, cancel=cancel)
+            agg = aggregate(eps)
+            entry = {"checkpoint": str(path), "policy": ck.config.policy, "step": ck.extra.get("step"),
+                     "uses_ema": ck.uses_ema, "aggregate": agg, "episodes": eps}
+            results["checkpoints"].append(entry)
+            run_events = Path(path).resolve().parent.parent / "events.jsonl"
+            if run_events.exists():
+                EventLog(run_events).write("eval", int(ck.extra.get("step") or 0), checkpoint=str(path), baseline=cfg.baseline,
+                                           task=task, obs_mode=obs_mode, n_episodes=len(eps), aggregate=agg)
+        bar.close()
+    finally:
+        env.close()
+    write_json_atomic(cfg.out, results)
+    return results
+
+
+def results_rows(results: dict[str, Any], label: str | None = None) -> list[dict[str, str]]:
+    """One table row per checkpoint: success rate (%), ATV, JerkRMS, latency (mean ± std)."""
+    rows = []
+    for c in results["checkpoints"]:
+        a = c["aggregate"]
+        rows.append({
+            "method": label or f"{c['policy']}{'' if results['baseline'] == 'none' else '+' + results['baseline']}",
+            "checkpoint": Path(c["checkpoint"]).name,
+            "success": format_mean_std(a["success_rate"], 1, scale=100.0),
+            "atv": format_mean_std(a["atv"], 4),
+            "jerk_rms": format_mean_std(a["jerk_rms"], 2),
+            "latency_ms": format_mean_std(a["latency_ms"], 1),
+        })
+    return rows
+
+
+def format_table(rows: list[dict[str, str]]) -> str:
+    """Markdown table of :func:`results_rows`."""
+    head = ["method", "checkpoint", "success (%)", "ATV (units/step)", "JerkRMS (rad/s³)", "latency (ms/call)"]
+    keys = ["method", "checkpoint", "success", "atv", "jerk_rms", "latency_ms"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(r[k] for k in keys) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def print_results_table(results: dict[str, Any]) -> None:
+    print(f"task {results['task']}, obs {results['obs_mode']}, {results['episodes']} episodes, seeds "
+          f"{results['seeds'][0]}..{results['seeds'][-1]}, baseline {results['baseline']}")
+    print(format_table(results_rows(results)))
