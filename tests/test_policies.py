@@ -118,7 +118,9 @@ def test_ddpm_and_batched_auto_mode():
     policy = tiny_policy("fgo", scheduler=NoiseSchedulerConfig(kind="ddpm", num_train_timesteps=20, num_inference_steps=20))
     out = policy.predict_action(tiny_obs(1), generator=torch.Generator().manual_seed(0), trace=True)
     assert len(out.trace.steps) == 20 and torch.isfinite(out.action_pred).all()
-    assert policy.branch_mode() == "sequential"  # auto on CPU
+    # 'auto' on CPU measured both ways on the first two-branch step and kept one
+    assert policy.branch_mode(1) in ("batched", "sequential")
+    assert policy.branch_mode(5) == "auto"  # not measured for that batch size yet
 
 
 def test_bad_observations_name_the_key_and_shape():

@@ -1,0 +1,53 @@
+"""The fgo-studio front door: command listing, unknown commands, clean errors, bench sampling."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+EXE = [sys.executable, "-m", "fgo_studio.cli"]
+
+
+def _run(*args, timeout=300):
+    return subprocess.run([*EXE, *args], capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+
+
+def test_help_lists_every_registered_command():
+    r = _run("--help")
+    assert r.returncode == 0
+    for cmd in ("bench sampling", "bench sim", "bench train", "generate", "dataset info", "train", "eval", "jobs list"):
+        assert f"fgo-studio {cmd}" in r.stdout
+    group = _run("bench")
+    assert group.returncode == 0 and "fgo-studio bench sampling" in group.stdout and "fgo-studio train" not in group.stdout
+
+
+def test_unknown_command_is_a_clear_error():
+    r = _run("frobnicate")
+    assert r.returncode == 2 and "unknown command 'frobnicate'" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_bench_sampling_prints_table_and_json():
+    r = _run("bench", "sampling", "--obs", "lowdim", "--calls", "2", "--warmup", "1", "--train-steps", "1",
+             "--train-batch", "4", "--json")
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout.strip().splitlines()[-1])
+    assert data["preset"] == "cpu-small" and data["obs"] == "lowdim"
+    assert set(data["latency_ms"]) == {"dp3", "fgo_batched", "fgo_sequential", "fgo_naive"}
+    assert all(v > 0 for v in data["latency_ms"].values())
+    assert data["fgo_default_mode"] in ("fgo_batched", "fgo_sequential")
+    assert data["fgo_over_dp3_sampling"] == pytest.approx(
+        data["latency_ms"][data["fgo_default_mode"]] / data["latency_ms"]["dp3"], rel=1e-3)
+    assert 0 < data["frequency_ops_share"] < 1
+    assert "ms/chunk" in r.stderr  # the human table goes to stderr with --json
+
+
+def test_bench_sampling_bad_device_is_clear():
+    r = _run("bench", "sampling", "--device", "cuda", "--calls", "1")
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("CUDA present: the error path does not apply")
+    assert r.returncode == 2 and "torch.cuda.is_available() is False" in r.stderr and "Traceback" not in r.stderr
