@@ -223,3 +223,10 @@ def test_derived_keys_render_resume_and_demotion(tmp_path):
         assert w.begin_derived_key("point_cloud_side", (6, 3)) == 0
     root = zarr.open(str(p), "r")
     assert root["data"]["point_cloud_side"].shape == (17, 6, 3)
+
+
+def test_damaged_chunk_gives_dataset_error(tmp_path):
+    p = _make(tmp_path / "d.zarr", (5,))
+    open(os.path.join(p, "data", "state", "0.0"), "wb").write(b"\x00garbage")
+    with pytest.raises(DatasetError, match="cannot read steps 0:5 of 'data/state'"):
+        ReplayStore.open(p).get_episode(0)

@@ -155,6 +155,14 @@ class ReplayStore:
 
     # ------------------------------------------------------------------ loading + validation
     def _load(self) -> None:
+        try:
+            self._load_checked()
+        except DatasetError:
+            raise
+        except Exception as e:  # a metadata file zarr cannot parse, a chunk that will not decode, ...
+            raise DatasetError(f"{self.path!r} is corrupt and cannot be read: {type(e).__name__}: {e}") from e
+
+    def _load_checked(self) -> None:
         zarr = _zarr()
         path = self.path
         try:
@@ -294,7 +302,10 @@ class ReplayStore:
         """Steps ``[start, stop)`` of ``key`` (committed steps only)."""
         self._check_key(key)
         stop = self.n_steps if stop is None else min(stop, self.n_steps)
-        return np.asarray(self._root["data"][key][start:stop])
+        try:
+            return np.asarray(self._root["data"][key][start:stop])
+        except Exception as e:  # a damaged chunk file
+            raise DatasetError(f"cannot read steps {start}:{stop} of 'data/{key}' in {self.path!r}: {type(e).__name__}: {e}") from e
 
     def get_episode(self, i: int, keys: Iterable[str] | None = None) -> dict[str, np.ndarray]:
         """Episode ``i`` as ``{key: (T, *step_shape)}`` for ``keys`` (default: all complete keys)."""
