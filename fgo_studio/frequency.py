@@ -115,9 +115,8 @@ def low_pass(x: Any, f: Any) -> Any:
             _check_cutoff(f, n, batch_shape)
             return torch.matmul(stack[int(f)], x)
         f_t = torch.as_tensor(f, device=x.device).long()
-        _check_cutoff(f_t, n, batch_shape)
-        if f_t.ndim == 0:
-            return torch.matmul(stack[f_t], x)
+        if f_t.device.type == "cpu":  # on an accelerator the check would force a sync per call
+            _check_cutoff(f_t, n, batch_shape)
         return torch.matmul(stack[f_t], x)
     xa = np.asarray(x)
     stack = projection_stack_np(n).astype(xa.dtype if xa.dtype.kind == "f" else np.float64, copy=False)
