@@ -17,7 +17,7 @@ class ScriptedPolicy:
     """Returns a fixed chunk (optionally shifted by the call count), like a core policy's output."""
 
     def __init__(self, chunk, per_call_offset=0.0):
-        self.config = SimpleNamespace(horizon=N, n_obs_steps=To, n_action_steps=Ta)
+        self.cfg = SimpleNamespace(horizon=N, n_obs_steps=To, n_action_steps=Ta)
         self.chunk = torch.as_tensor(chunk, dtype=torch.float32)
         self.calls = 0
         self.offset = per_call_offset

@@ -39,8 +39,16 @@ class ChunkPrediction:
     trace: Any = None
 
 
+def policy_config(policy: Any) -> Any:
+    """The policy's config (``cfg`` on core policies, ``config`` on other wrappers)."""
+    cfg = getattr(policy, "cfg", None) or getattr(policy, "config", None)
+    if cfg is None:
+        raise ConfigError(f"{type(policy).__name__} has no 'cfg' or 'config' with horizon/n_obs_steps/n_action_steps")
+    return cfg
+
+
 class PolicyLike(Protocol):
-    config: Any
+    cfg: Any
 
     def predict_action(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> Any: ...
 
@@ -55,12 +63,12 @@ class LowPassPolicy(torch.nn.Module):
 
     def __init__(self, policy: PolicyLike, f: int) -> None:
         super().__init__()
-        horizon = int(policy.config.horizon)
+        horizon = int(policy_config(policy).horizon)
         if not 0 <= f <= horizon:
             raise ConfigError(f"low-pass cut-off must be in [0, horizon={horizon}], got {f=}")
         self.policy = policy
         self.f = int(f)
-        self.config = policy.config
+        self.cfg = policy_config(policy)
 
     @torch.no_grad()
     def predict_action(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None, **kw: Any) -> ChunkPrediction:
@@ -68,8 +76,8 @@ class LowPassPolicy(torch.nn.Module):
 
         out = self.policy.predict_action(obs, generator=generator, **kw)
         chunk = low_pass(out.action_pred, self.f)
-        start = self.config.n_obs_steps - 1
-        return ChunkPrediction(action=chunk[:, start : start + self.config.n_action_steps], action_pred=chunk)
+        start = self.cfg.n_obs_steps - 1
+        return ChunkPrediction(action=chunk[:, start : start + self.cfg.n_action_steps], action_pred=chunk)
 
 
 class Controller:
@@ -104,7 +112,7 @@ class TemporalEnsemble(Controller):
     """
 
     def __init__(self, policy: PolicyLike, m: float = 0.01, span: int | None = None) -> None:
-        cfg = policy.config
+        cfg = policy_config(policy)
         self.policy = policy
         self.m = float(m)
         self.start = int(cfg.n_obs_steps) - 1

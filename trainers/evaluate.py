@@ -72,15 +72,16 @@ class EvalConfig:
         return EvalConfig(**d)
 
 
-def run_task_of(checkpoint: str | os.PathLike) -> str | None:
-    """The task recorded in the checkpoint's run folder (``RUN/config.json``), if any."""
+def run_config_of(checkpoint: str | os.PathLike) -> dict[str, Any]:
+    """The checkpoint's run folder config (``RUN/config.json``: task, model_seed, ...), or ``{}``."""
     cfg = Path(checkpoint).resolve().parent.parent / "config.json"
     if cfg.exists():
         try:
-            return read_json(cfg).get("task")
+            d = read_json(cfg)
+            return d if isinstance(d, dict) else {}
         except Exception:  # noqa: BLE001 - a broken side file must not stop an evaluation
-            return None
-    return None
+            return {}
+    return {}
 
 
 def rollout(env: Any, controller: Any, obs_keys: list[str], n_obs_steps: int, seed: int, max_steps: int, device: Any = "cpu") -> dict[str, Any]:
@@ -138,9 +139,9 @@ def aggregate(episodes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
 def evaluate_policy(policy: Any, env: Any, seeds: list[int], baseline: str = "none", max_steps: int | None = None,
                     progress: Any = None, cancel: Any = None) -> list[dict[str, Any]]:
     """Roll out ``policy`` (wrapped by ``baseline``) once per seed; returns per-episode metrics."""
-    from trainers.baselines import make_controller
+    from trainers.baselines import make_controller, policy_config
 
-    cfg = policy.cfg if hasattr(policy, "cfg") else policy.config
+    cfg = policy_config(policy)
     controller = make_controller(policy, baseline)
     steps = int(max_steps or env.spec.episode_length)
     out = []
@@ -159,7 +160,7 @@ def run_eval(cfg: EvalConfig, cancel: Any = None, run_dir: str | os.PathLike | N
     from tqdm.auto import tqdm
 
     from fgo_studio.checkpoint import load_checkpoint
-    from fgo_studio.sim import make_env
+    from fgo_studio.data.sim_env import MODEL_SEED, make_dataset_env
     from trainers.distributed import resolve_device
 
     device = resolve_device(cfg.device)
@@ -168,14 +169,18 @@ def run_eval(cfg: EvalConfig, cancel: Any = None, run_dir: str | os.PathLike | N
     loaded = [load_checkpoint(p, map_location=device) for p in cfg.checkpoints]  # fail early on a bad file
     uses_pc = [any(is_point_cloud_key(k) for k in ck.config.obs_shape_dict) for ck in loaded]
     obs_mode = cfg.obs if cfg.obs != "auto" else ("pointcloud" if any(uses_pc) else "lowdim")
-    task = cfg.task or run_task_of(cfg.checkpoints[0]) or "lift"
+    run_cfg = run_config_of(cfg.checkpoints[0])
+    task = cfg.task or run_cfg.get("task") or "lift"
     if task == "synthetic":
         task = "lift"  # synthetic test data mirrors Lift's observation shapes
     seeds = [cfg.seed + i for i in range(cfg.episodes)]
     log = EventLog(Path(run_dir) / "events.jsonl") if run_dir else None
     torch.set_grad_enabled(False)
-    env = make_env(task, obs_mode=obs_mode, seed=seeds[0])
-    results: dict[str, Any] = {"task": task, "obs_mode": obs_mode, "baseline": cfg.baseline, "seeds": seeds,
+    # the model (e.g. Lift's cube size) is drawn from the dataset's model seed, as in training data
+    model_seed = run_cfg.get("model_seed")
+    model_seed = MODEL_SEED if model_seed is None else int(model_seed)
+    env = make_dataset_env(task, obs_mode=obs_mode, model_seed=model_seed)
+    results: dict[str, Any] = {"task": task, "obs_mode": obs_mode, "model_seed": model_seed, "baseline": cfg.baseline, "seeds": seeds,
                                "episodes": cfg.episodes, "device": str(device), "time": time.time(), "checkpoints": []}
     try:
         total = len(loaded) * len(seeds)

@@ -243,7 +243,7 @@ def train(cfg: TrainConfig, cancel: CancelToken | None = None, stop_at: int | No
 
     if info.is_main:
         write_json_atomic(run.config, {
-            "train": cfg.to_dict(), "policy": pcfg.to_dict(), "task": store.attrs.get("task"), "obs_keys": keys, "world_size": info.world_size,
+            "train": cfg.to_dict(), "policy": pcfg.to_dict(), "task": store.attrs.get("task"), "model_seed": store.attrs.get("model_seed"), "obs_keys": keys, "world_size": info.world_size,
             "dataset": {"path": os.path.abspath(cfg.dataset), "n_episodes": store.n_episodes,
                         "train_episodes": train_eps, "val_episodes": val_eps, "n_windows": len(ds)},
         })
