@@ -230,3 +230,15 @@ def test_damaged_chunk_gives_dataset_error(tmp_path):
     open(os.path.join(p, "data", "state", "0.0"), "wb").write(b"\x00garbage")
     with pytest.raises(DatasetError, match="cannot read steps 0:5 of 'data/state'"):
         ReplayStore.open(p).get_episode(0)
+
+
+def test_reader_beside_a_live_writer_sees_only_commits(tmp_path):
+    p = _make(tmp_path / "d.zarr", (5,))
+    reader = ReplayStore.open(p)
+    with ReplayStore.open(p, mode="a") as w:
+        w.append_episode(synthetic_episode(1, 6))
+        assert reader.n_episodes == 1 and reader.n_steps == 5  # its snapshot until refresh
+        np.testing.assert_array_equal(reader.get_episode(0)["action"], synthetic_episode(0, 5)["action"])
+        reader.refresh()
+        assert reader.episode_ends.tolist() == [5, 11]
+        np.testing.assert_array_equal(reader.get_episode(1)["state"], synthetic_episode(1, 6)["state"])
