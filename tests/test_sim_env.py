@@ -130,7 +130,7 @@ def test_record_then_rebuild_from_state_reproduces_live_observations(pc_env):
 
 def test_nan_depth_raises_and_nothing_is_returned(pc_env, monkeypatch):
     env = pc_env
-    renderer = env.pipeline.cameras._renderer
+    renderer = env.pipeline.cameras.renderer("frontview")
     real_render = renderer.render
 
     def render_with_a_nan_pixel():

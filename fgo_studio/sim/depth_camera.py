@@ -22,39 +22,48 @@ class DepthCameras:
     Args:
         sim: robosuite ``MjSim`` (``env.sim``).
         cameras: camera names in the model.
-        size: square image side [pixels].
+        sizes: square image side [pixels] per camera (one ``mujoco.Renderer`` per distinct size).
     """
 
-    def __init__(self, sim, cameras: tuple[str, ...], size: int) -> None:
+    def __init__(self, sim, cameras: tuple[str, ...], sizes: tuple[int, ...]) -> None:
         import mujoco
 
         self.sim = sim
         self.cameras = tuple(cameras)
-        self.size = int(size)
+        if len(sizes) != len(self.cameras):
+            raise ObservationError(f"need one image size per camera, got {sizes} for {self.cameras}")
+        self.sizes = {c: int(s) for c, s in zip(self.cameras, sizes)}
         names = list(sim.model.camera_names)
         for c in self.cameras:
             if c not in names:
                 raise ObservationError(f"camera {c!r} not found; available: {names}")
         model = sim.model._model
-        self._renderer = mujoco.Renderer(model, self.size, self.size)
-        self._renderer.enable_depth_rendering()
-        flags = self._renderer.scene.flags
-        for f in (mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_SKYBOX):
-            flags[f] = 0
+        self._renderers = {}
+        for size in sorted(set(self.sizes.values())):
+            r = mujoco.Renderer(model, size, size)
+            r.enable_depth_rendering()
+            for f in (mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_SKYBOX):
+                r.scene.flags[f] = 0
+            self._renderers[size] = r
         self.far = float(model.vis.map.zfar * model.stat.extent)
         atexit.register(self.close)  # free the GL context before EGL is torn down at exit
 
+    def renderer(self, camera: str):
+        """The ``mujoco.Renderer`` (depth mode) used for ``camera``."""
+        return self._renderers[self.sizes[camera]]
+
     def depth(self, camera: str) -> np.ndarray:
         """Metric z-depth ``(size, size)`` float32 [m] of ``camera`` for the current ``sim.data``."""
-        self._renderer.update_scene(self.sim.data._data, camera=camera)
-        d = np.array(self._renderer.render(), dtype=np.float32, copy=True)
+        r = self.renderer(camera)
+        r.update_scene(self.sim.data._data, camera=camera)
+        d = np.array(r.render(), dtype=np.float32, copy=True)
         return check_depth(d, self.far, camera)
 
     def intrinsics(self, camera: str) -> np.ndarray:
         """``(3, 3)`` pinhole intrinsics [pixels] (robosuite's ``get_camera_intrinsic_matrix``)."""
         from robosuite.utils.camera_utils import get_camera_intrinsic_matrix
 
-        return get_camera_intrinsic_matrix(self.sim, camera, self.size, self.size)
+        return get_camera_intrinsic_matrix(self.sim, camera, self.sizes[camera], self.sizes[camera])
 
     def extrinsics(self, camera: str) -> np.ndarray:
         """``(4, 4)`` world-from-camera pose, OpenCV axes (robosuite's ``get_camera_extrinsic_matrix``)."""
@@ -63,7 +72,7 @@ class DepthCameras:
         return get_camera_extrinsic_matrix(self.sim, camera)
 
     def world_points(self, camera: str) -> np.ndarray:
-        """All back-projected pixels of ``camera`` in the world frame, ``(size*size, 3)`` [m]."""
+        """All back-projected pixels of ``camera`` in the world frame, ``(size**2, 3)`` [m]."""
         return depth_to_world(self.depth(camera), self.intrinsics(camera), self.extrinsics(camera))
 
     def point_cloud(self, camera: str, lo: np.ndarray, hi: np.ndarray, n_points: int) -> np.ndarray:
@@ -72,6 +81,6 @@ class DepthCameras:
         return farthest_point_sample(pts, n_points, camera)
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        for r in self._renderers.values():
+            r.close()
+        self._renderers = {}

@@ -44,6 +44,8 @@ class Phase:
     """Steps to hold after reaching the goal (gripper closing/opening)."""
     max_steps: int = 120
     """The phase gives up (and the next begins) after this many steps."""
+    done: Callable[["ScriptedExpert", object], bool] | None = None
+    """Extra exit test ``(expert, env) -> bool`` that must also hold (e.g. a held object aligned)."""
 
 
 def _body_pos(env, body: str) -> np.ndarray:
@@ -126,7 +128,7 @@ class ScriptedExpert:
         # phase bookkeeping
         self.k += 1
         eef = env.eef_pose()[0]
-        at_goal = n <= step and np.linalg.norm(eef - goal_pos) < ph.tol
+        at_goal = n <= step and np.linalg.norm(eef - goal_pos) < ph.tol and (ph.done is None or ph.done(self, env))
         if at_goal:
             self.held += 1
         if (at_goal and self.held > ph.wait) or self.k >= ph.max_steps:
@@ -139,13 +141,34 @@ class ScriptedExpert:
     def phases(self) -> list[Phase]:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def top_down_R(self, yaw_target: float | None) -> np.ndarray:
-        """The start orientation turned about world z so the fingers line up with ``yaw_target``
-        modulo 90° (square objects), or unchanged when ``yaw_target`` is None."""
+    def top_down_R(self, yaw_target: float | None, period: float = np.pi / 2) -> np.ndarray:
+        """The start orientation turned about world z so the finger-closing axis (the grip
+        site's x axis) points along ``yaw_target`` modulo ``period`` (π/2 for square objects,
+        π for a handle), or unchanged when ``yaw_target`` is None."""
         if yaw_target is None:
             return self.R0
-        dyaw = _wrap(yaw_target - _yaw_of(self.R0), np.pi / 2)
+        dyaw = _wrap(yaw_target - _yaw_of(self.R0), period)
         return Rotation.from_euler("z", dyaw).as_matrix() @ self.R0
+
+    def carry_goal(self, env, body: str, desired: np.ndarray, R_goal: np.ndarray, max_fix: float = 0.03, gain: float = 0.15) -> np.ndarray:
+        """Eef goal that brings the held ``body`` to ``desired`` [m].
+
+        Open loop from the body's offset in the eef frame (measured once, after the grasp),
+        plus an integral correction of the body's measured horizontal error (``gain`` per
+        step), clipped to ``max_fix`` [m] so a slipped object cannot drag the goal away. The
+        integral removes the OSC controller's steady-state error under load.
+        """
+        pos, R = env.eef_pose()
+        off = self.remember(f"offset_{body}", lambda: R.T @ (_body_pos(env, body) - pos))
+        goal = np.asarray(desired, np.float64) - R_goal @ off
+        err = np.asarray(desired, np.float64) - _body_pos(env, body)
+        err[2] = 0.0  # height: open loop only (the object rests on the fingers)
+        fix = self.memo.get("i_fix", np.zeros(3)) + gain * err
+        n = np.linalg.norm(fix)
+        if n > max_fix:
+            fix *= max_fix / n
+        self.memo["i_fix"] = fix
+        return goal + fix
 
     def remember(self, key: str, value: Callable[[], np.ndarray]) -> np.ndarray:
         """Compute ``value()`` once per episode and reuse it (grasp pose, release pose)."""
@@ -243,14 +266,150 @@ class StackExpert(ScriptedExpert):
         ]
 
 
+class CanExpert(ScriptedExpert):
+    """PickPlaceCan: grasp the can in bin 1, carry it over its compartment of bin 2, drop it."""
+
+    task = "can"
+
+    def reset(self, env, rng=None) -> None:
+        raw = env.raw
+        self.body = raw.objects[raw.object_to_id["can"]].root_body
+        self.target = np.array(raw.target_bin_placements[raw.object_to_id["can"]], dtype=np.float64)
+        super().reset(env, rng)
+
+    def phases(self) -> list[Phase]:
+        can = lambda env: _body_pos(env, self.body)  # noqa: E731
+        R = lambda: self.R0  # noqa: E731 - a cylinder: no yaw alignment needed
+
+        def above(s, env):
+            return can(env) + [0, 0, 0.10], R()
+
+        def at(s, env):
+            return s.remember("grasp", lambda: can(env) + [0, 0, 0.005]), R()
+
+        def lift(s, env):
+            g = s.remember("grasp", lambda: can(env))
+            return np.array([g[0], g[1], 1.08]), R()
+
+        def over(s, env):
+            return np.array([self.target[0], self.target[1], 1.08]), R()
+
+        def lower(s, env):
+            return np.array([self.target[0], self.target[1], 0.95]), R()
+
+        def retreat(s, env):
+            return np.array([self.target[0], self.target[1], 1.10]), R()
+
+        return [
+            Phase("approach", above, -1.0, tol=0.015),
+            Phase("descend", at, -1.0, tol=0.008),
+            Phase("grasp", at, 1.0, tol=0.02, wait=6),
+            Phase("lift", lift, 1.0, tol=0.02),
+            Phase("carry", over, 1.0, tol=0.03),  # a held can sags ~2 cm below the OSC target
+            Phase("lower", lower, 1.0, tol=0.03),
+            Phase("release", lower, -1.0, tol=0.05, wait=6),
+            Phase("retreat", retreat, -1.0, tol=0.03),
+            Phase("hold", retreat, -1.0, tol=1.0, wait=1000, max_steps=1000),
+        ]
+
+
+LOWER_NUT_Z = 0.975
+"""Nut height [m] at which the Square expert lets go (the peg's top is at 0.95 m)."""
+
+
+class SquareExpert(ScriptedExpert):
+    """NutAssemblySquare: grasp the nut's handle, turn the nut square to the peg, lower it over
+    the peg (closed loop on the nut's measured position), release."""
+
+    task = "square"
+
+    def reset(self, env, rng=None) -> None:
+        raw = env.raw
+        nut = raw.nuts[raw.nut_to_id["square"]]
+        self.body = nut.root_body
+        sim = raw.sim
+        self.handle_site = sim.model.site_name2id(nut.important_sites["handle"])
+        self.peg = np.array(sim.data.body_xpos[raw.peg1_body_id])
+        super().reset(env, rng)
+
+    def phases(self) -> list[Phase]:
+        def handle(env):
+            return np.array(env.raw.sim.data.site_xpos[self.handle_site])
+
+        def grasp_R(env):
+            # grip site x axis along the nut's x axis (mod π): measured to lift the nut reliably,
+            # while closing across the handle (nut y) lost the nut in 2 of 4 trials
+            return self.remember("R", lambda: self.top_down_R(_yaw_of(_body_R(env, self.body)), np.pi))
+
+        def place_R(env):
+            def turn():
+                nut_yaw = _yaw_of(_body_R(env, self.body))
+                return Rotation.from_euler("z", -_wrap(nut_yaw, np.pi / 2)).as_matrix() @ env.eef_pose()[1]
+
+            return self.remember("place_R", turn)
+
+        def above(s, env):
+            return handle(env) + [0, 0, 0.08], grasp_R(env)
+
+        def at(s, env):
+            return s.remember("grasp", lambda: handle(env) + [0, 0, 0.006]), grasp_R(env)
+
+        def lift(s, env):
+            g = s.remember("grasp", lambda: handle(env))
+            return np.array([g[0], g[1], 1.02]), grasp_R(env)
+
+        def turn(s, env):
+            return s.remember("turn_pos", lambda: env.eef_pose()[0]), place_R(env)
+
+        def nut_over_peg(s, env):
+            err = _body_pos(env, self.body)[:2] - self.peg[:2]
+            yaw = _wrap(_yaw_of(_body_R(env, self.body)), np.pi / 2)
+            return bool(np.linalg.norm(err) < 0.003 and abs(yaw) < np.radians(4))
+
+        def over(s, env):
+            return s.carry_goal(env, self.body, [self.peg[0], self.peg[1], 1.0], place_R(env)), place_R(env)
+
+        def lower(s, env):
+            # freeze the xy correction found above the peg; only descend
+            fixed = s.remember("over_goal", lambda: s.carry_goal(env, self.body, [self.peg[0], self.peg[1], 1.0], place_R(env)))
+            return fixed - [0, 0, 1.0 - LOWER_NUT_Z], place_R(env)
+
+        def release(s, env):
+            return s.remember("release", lambda: env.eef_pose()[0]), place_R(env)
+
+        def retreat(s, env):
+            return s.remember("release", lambda: env.eef_pose()[0]) + [0, 0, 0.12], place_R(env)
+
+        return [
+            Phase("approach", above, -1.0, tol=0.012),
+            Phase("descend", at, -1.0, tol=0.01),
+            Phase("grasp", at, 1.0, tol=0.02, wait=6),
+            Phase("lift", lift, 1.0, tol=0.02),
+            Phase("turn", turn, 1.0, tol=0.02, wait=3),
+            Phase("over", over, 1.0, tol=0.03, wait=2, max_steps=150, done=nut_over_peg),
+            Phase("lower", lower, 1.0, tol=0.006, max_steps=80),
+            Phase("release", release, -1.0, tol=0.05, wait=6),
+            Phase("retreat", retreat, -1.0, tol=0.02),
+            Phase("hold", retreat, -1.0, tol=1.0, wait=1000, max_steps=1000),
+        ]
+
+
 EXPERTS: dict[str, type[ScriptedExpert]] = {
     "lift": LiftExpert,
     "stack": StackExpert,
+    "can": CanExpert,
 }
+"""Experts that reach >= 95 % success with noise off (``tests/test_sim_env.py``, slow)."""
+
+EXPERIMENTAL_EXPERTS: dict[str, type[ScriptedExpert]] = {"square": SquareExpert}
+"""Not reliable yet: SquareExpert placed the nut in 1 of 6 clean trials (the nut, held by its
+handle, tilts and jams on the peg's top). ``make_expert("square", experimental=True)`` builds it."""
 
 
-def make_expert(task: str, **kwargs) -> ScriptedExpert:
+def make_expert(task: str, experimental: bool = False, **kwargs) -> ScriptedExpert:
     """The scripted expert of ``task``; raises ``ConfigError`` listing the tasks that have one."""
-    if task not in EXPERTS:
-        raise ConfigError(f"no scripted expert for task {task!r}; available: {sorted(EXPERTS)}")
-    return EXPERTS[task](**kwargs)
+    table = {**EXPERTS, **EXPERIMENTAL_EXPERTS} if experimental else EXPERTS
+    if task not in table:
+        hint = f" ({sorted(EXPERIMENTAL_EXPERTS)} with experimental=True)" if EXPERIMENTAL_EXPERTS else ""
+        raise ConfigError(f"no scripted expert for task {task!r}; available: {sorted(EXPERTS)}{hint}")
+    return table[task](**kwargs)

@@ -63,7 +63,7 @@ class ObservationPipeline:
             from fgo_studio.sim.gl import ensure_headless_gl
 
             ensure_headless_gl()
-            self.cameras = DepthCameras(self.env.sim, self.spec.cameras, self.spec.camera_size)
+            self.cameras = DepthCameras(self.env.sim, self.spec.cameras, self.spec.camera_sizes)
 
     # --- low-dimensional parts -------------------------------------------------------------
     def eef_pose(self) -> tuple[np.ndarray, np.ndarray]:

@@ -30,8 +30,10 @@ class TaskSpec:
     """Upper corner of the workspace crop box, world frame [m]."""
     n_points: int = 512
     """P, points per camera after farthest-point sampling."""
-    camera_size: int = 128
-    """Square depth image side [pixels]."""
+    camera_sizes: tuple[int, ...] = (192, 96)
+    """Square depth image side [pixels] per camera, in the order of ``cameras``. The far front
+    view needs 192 px to put more than 512 pixels inside the crop box (about 750 on Lift; 128 px
+    gives about 340); the close eye-in-hand view has plenty at 96 px (about 2000)."""
     episode_length: int = 200
     """Maximum control steps of an episode (20 Hz, so 200 steps = 10 s)."""
     control_freq: float = 20.0
@@ -50,6 +52,10 @@ class TaskSpec:
             raise ConfigError(f"a task needs at least one camera, got {self.cameras=}")
         if any(lo >= hi for lo, hi in zip(self.crop_min, self.crop_max)):
             raise ConfigError(f"crop box must have crop_min < crop_max per axis, got {self.crop_min=} {self.crop_max=}")
+        if len(self.camera_sizes) != len(self.cameras) or min(self.camera_sizes) < 8:
+            raise ConfigError(
+                f"camera_sizes must give one size >= 8 px per camera, got {self.camera_sizes=} for {self.cameras=}"
+            )
         if self.episode_length < 1:
             raise ConfigError(f"episode_length must be >= 1, got {self.episode_length=}")
 
@@ -57,6 +63,10 @@ class TaskSpec:
     def crop_box(self) -> tuple[np.ndarray, np.ndarray]:
         """``(lo (3,), hi (3,))`` of the workspace crop box, world frame [m]."""
         return np.asarray(self.crop_min, np.float64), np.asarray(self.crop_max, np.float64)
+
+    def camera_size(self, camera: str) -> int:
+        """Image side [pixels] of ``camera``."""
+        return self.camera_sizes[self.cameras.index(camera)]
 
     @property
     def dt(self) -> float:
