@@ -235,6 +235,23 @@ class JobManager:
                 pass
         return rec
 
+    def resume(self, job_id: str) -> JobRecord:
+        """Queue a cancelled or failed ``train`` job again with ``resume=True`` (it continues from latest.pt)."""
+        rec = self._refresh(self.get(job_id))
+        if rec.kind != "train":
+            raise JobError(f"only train jobs can be resumed; {job_id!r} is a {rec.kind} job")
+        if rec.state not in ("cancelled", "failed"):
+            raise JobError(f"job {job_id!r} is {rec.state}; only cancelled or failed jobs can be resumed")
+        run = RunFolder(rec.run_dir)
+        spec = read_json(run.root / "spec.json", "job spec")
+        spec["config"] = {**spec.get("config", {}), "resume": True}
+        write_json_atomic(run.root / "spec.json", spec)
+        (run.root / "status.json").unlink(missing_ok=True)
+        rec.state, rec.pid, rec.returncode, rec.error, rec.started, rec.ended = "queued", None, None, None, None, None
+        self._save(rec)
+        self.tick()
+        return self.get(job_id)
+
     def wait(self, job_id: str, timeout: float = 60.0, interval: float = 0.1) -> JobRecord:
         """Tick until ``job_id`` reaches a final state; raises :class:`JobError` on timeout."""
         deadline = time.monotonic() + timeout

@@ -59,7 +59,8 @@ def run_job(run_dir: str | os.PathLike, token: CancelToken) -> str:
         from trainers.train import TrainConfig, train
 
         cfg = TrainConfig.from_dict({**spec.get("config", {}), "out": str(run.root)})
-        return train(cfg, cancel=token).status
+        status = train(cfg, cancel=token).status
+        return "cancelled" if status == "cancelled" else "finished"
     if kind == "eval":
         from trainers.evaluate import EvalConfig, run_eval
 
@@ -97,8 +98,10 @@ def main(argv: list[str] | None = None) -> int:
     except BaseException as e:  # noqa: BLE001 - every failure must end up in status.json
         traceback.print_exc()
         state, error = "failed", f"{type(e).__name__}: {e}"
-    try:
-        log.write("status", -1, state=state, error=error)
+    try:  # a train job logs its own final status (with its step); others get it here (step -1)
+        kind = read_json(run.root / "spec.json", "job spec").get("kind")
+        if kind != "train" or state == "failed":
+            log.write("status", -1, state=state, error=error)
     except Exception:  # noqa: BLE001
         pass
     rc = 0 if state in ("finished", "cancelled") else 1
