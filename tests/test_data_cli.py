@@ -8,7 +8,7 @@ import subprocess
 import sys
 
 from fgo_studio.data.store import ReplayStore
-from tests._data_helpers import ATTRS, synthetic_episode
+from _data_helpers import ATTRS, synthetic_episode
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -15,16 +15,16 @@ import numpy as np
 import zarr
 
 from fgo_studio.data.store import ReplayStore
-from tests._data_helpers import ATTRS, synthetic_episode
+from _data_helpers import ATTRS, synthetic_episode
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 WRITER = textwrap.dedent(
     """
     import os, sys
-    sys.path.insert(0, {root!r})
+    sys.path.insert(0, {tests!r})
     from fgo_studio.data.store import ReplayStore
-    from tests._data_helpers import ATTRS, synthetic_episode
+    from _data_helpers import ATTRS, synthetic_episode
     path, total = sys.argv[1], int(sys.argv[2])
     s = ReplayStore.open(path, "a") if os.path.exists(path) else ReplayStore.create(path, ATTRS)
     print("ready", flush=True)
@@ -52,7 +52,7 @@ def _check_prefix(path: str) -> int:
 def test_sigkill_during_appends_keeps_a_consistent_prefix(tmp_path):
     path = str(tmp_path / "crash.zarr")
     script = tmp_path / "writer.py"
-    script.write_text(WRITER.format(root=ROOT))
+    script.write_text(WRITER.format(tests=os.path.join(ROOT, "tests")))
     rng = random.Random(1234)
     total, seen, kills, torn = 150, [], 0, 0
     for _ in range(12):

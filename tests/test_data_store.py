@@ -12,7 +12,7 @@ import zarr
 
 from fgo_studio.data.store import ReplayStore
 from fgo_studio.errors import DatasetError, FGOStudioError
-from tests._data_helpers import ATTRS, synthetic_episode
+from _data_helpers import ATTRS, synthetic_episode
 
 
 def _make(path, lengths=(5, 7, 3)):

@@ -8,7 +8,7 @@ import pytest
 from fgo_studio.data.store import ReplayStore
 from fgo_studio.data.windows import WindowDataset, compute_stats, split_episodes
 from fgo_studio.errors import ConfigError, DatasetError
-from tests._data_helpers import ATTRS, synthetic_episode
+from _data_helpers import ATTRS, synthetic_episode
 
 
 @pytest.fixture()
