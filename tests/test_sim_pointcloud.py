@@ -86,3 +86,21 @@ def test_impossible_depth_raises(bad, match):
 def test_valid_depth_passes():
     d = np.linspace(0.1, 9.9, 16).reshape(4, 4)
     assert check_depth(d, far=10.0) is d
+
+
+def test_task_spec_camera_sizes_and_overrides():
+    import dataclasses
+
+    from fgo_studio.errors import ConfigError
+    from fgo_studio.sim.tasks import DEFAULT_CAMERA_SIZE, TASKS, get_task
+
+    lift = get_task("lift")
+    assert lift.n_points == 512 and TASKS["can"].n_points == 1024
+    assert lift.size_of("frontview") == 192 and lift.size_of("robot0_eye_in_hand") == 96
+    assert lift.size_of("agentview") == DEFAULT_CAMERA_SIZE
+    one = dataclasses.replace(lift, camera_size=64, cameras=("agentview",))
+    assert one.size_of("agentview") == 64 and one.point_cloud_keys() == ("point_cloud_agentview",)
+    with pytest.raises(ConfigError, match="available"):
+        get_task("nope")
+    with pytest.raises(ConfigError, match="crop_min < crop_max"):
+        dataclasses.replace(lift, crop_min=(0, 0, 2.0))

@@ -86,7 +86,7 @@ def main(argv: list[str], prog: str) -> int:
 
     spec = get_task(cfg.task)
     backend = ensure_headless_gl()
-    res: dict = {"task": spec.name, "gl": backend, "camera_sizes": list(spec.camera_sizes), "cameras": list(spec.cameras),
+    res: dict = {"task": spec.name, "gl": backend, "camera_sizes": {c: spec.size_of(c) for c in spec.cameras}, "cameras": list(spec.cameras),
                  "n_points": spec.n_points}
     bar = tqdm(total=5 + (1 if cfg.robosuite_cameras else 0) + cfg.episodes, desc="bench sim", file=sys.stderr)
 
@@ -147,7 +147,7 @@ def main(argv: list[str], prog: str) -> int:
         (f"steps/s, point clouds, {len(spec.cameras)} cameras (target >= 10)", f"{res['steps_per_s_pointcloud']:.1f}"),
     ]
     for c, v in per_cam.items():
-        rows.append((f"  {c} {spec.camera_size(c)}px: depth render / crop / FPS [ms], points in box",
+        rows.append((f"  {c} {spec.size_of(c)}px: depth render / crop / FPS [ms], points in box",
                      f"{v['render_ms']:.1f} / {v['backproject_crop_ms']:.1f} / {v['fps_ms']:.1f}, {v['points_in_box']}"))
     if "robosuite_camera_obs_step_s" in res:
         rows.append(("robosuite camera obs (RGB+depth 84px, reflections) [s/step]", f"{res['robosuite_camera_obs_step_s']:.3f}"))

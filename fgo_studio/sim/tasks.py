@@ -13,6 +13,9 @@ import numpy as np
 
 from fgo_studio.errors import ConfigError
 
+DEFAULT_CAMERA_SIZE = 128
+"""Image side [pixels] of a camera that ``TaskSpec.camera_sizes`` does not list."""
+
 
 @dataclass(frozen=True)
 class TaskSpec:
@@ -30,10 +33,13 @@ class TaskSpec:
     """Upper corner of the workspace crop box, world frame [m]."""
     n_points: int = 512
     """P, points per camera after farthest-point sampling."""
-    camera_sizes: tuple[int, ...] = (192, 96)
-    """Square depth image side [pixels] per camera, in the order of ``cameras``. The far front
-    view needs 192 px to put more than 512 pixels inside the crop box (about 750 on Lift; 128 px
-    gives about 340); the close eye-in-hand view has plenty at 96 px (about 2000)."""
+    camera_size: int | None = None
+    """Square depth image side [pixels] for every camera; None uses ``camera_sizes``."""
+    camera_sizes: tuple[tuple[str, int], ...] = (("frontview", 192), ("robot0_eye_in_hand", 96))
+    """Per-camera image side [pixels] when ``camera_size`` is None; unlisted cameras get
+    ``DEFAULT_CAMERA_SIZE``. The far front view needs 192 px to put more than 512 pixels inside
+    Lift's crop box (about 750; 128 px gives about 340); the close eye-in-hand view has plenty at
+    96 px (about 2000)."""
     episode_length: int = 200
     """Maximum control steps of an episode (20 Hz, so 200 steps = 10 s)."""
     control_freq: float = 20.0
@@ -52,10 +58,10 @@ class TaskSpec:
             raise ConfigError(f"a task needs at least one camera, got {self.cameras=}")
         if any(lo >= hi for lo, hi in zip(self.crop_min, self.crop_max)):
             raise ConfigError(f"crop box must have crop_min < crop_max per axis, got {self.crop_min=} {self.crop_max=}")
-        if len(self.camera_sizes) != len(self.cameras) or min(self.camera_sizes) < 8:
-            raise ConfigError(
-                f"camera_sizes must give one size >= 8 px per camera, got {self.camera_sizes=} for {self.cameras=}"
-            )
+        sizes = [self.camera_size] if self.camera_size is not None else []
+        sizes += [s for _, s in self.camera_sizes]
+        if any(int(s) < 8 for s in sizes):
+            raise ConfigError(f"camera image sizes must be >= 8 px, got {self.camera_size=} {self.camera_sizes=}")
         if self.episode_length < 1:
             raise ConfigError(f"episode_length must be >= 1, got {self.episode_length=}")
 
@@ -64,9 +70,11 @@ class TaskSpec:
         """``(lo (3,), hi (3,))`` of the workspace crop box, world frame [m]."""
         return np.asarray(self.crop_min, np.float64), np.asarray(self.crop_max, np.float64)
 
-    def camera_size(self, camera: str) -> int:
+    def size_of(self, camera: str) -> int:
         """Image side [pixels] of ``camera``."""
-        return self.camera_sizes[self.cameras.index(camera)]
+        if self.camera_size is not None:
+            return int(self.camera_size)
+        return int(dict(self.camera_sizes).get(camera, DEFAULT_CAMERA_SIZE))
 
     @property
     def dt(self) -> float:
