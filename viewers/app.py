@@ -1,0 +1,167 @@
+"""``StudioApp``: the viser server, the task's MuJoCo scene in the browser, and the panels.
+
+The app owns one :class:`~fgo_studio.sim.env.SimEnv` and one :class:`~viewers.worker.Worker`
+thread; only the worker touches the env and pushes the scene. Panels live in tabs of one tab
+group in the control panel; a later panel plugs in by subclassing
+:class:`~viewers.panels.base.Panel` and being listed in :data:`PANELS`.
+
+The scene is mjviser's :class:`ViserMujocoScene` of robosuite's compiled model. robosuite puts
+collision geoms in group 0, visual meshes in group 1 and controller target markers in group 2;
+only group 1 is shown, and no sites.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from fgo_studio.sim.env import SimEnv
+
+log = logging.getLogger(__name__)
+
+VISUAL_GEOM_GROUPS = (1,)
+"""MuJoCo geom groups drawn in the browser (robosuite: 0 collision, 1 visual, 2 target markers)."""
+
+CAMERA_POSITION = (1.45, -1.05, 1.65)
+"""Initial browser camera position, world frame [m]: in front of the table, to the robot's right."""
+CAMERA_LOOK_AT = (-0.1, 0.0, 0.95)
+"""Initial point the browser camera looks at, world frame [m] (above the table centre)."""
+
+
+class StudioApp:
+    """The studio: a viser server showing one task, with the Simulation and Replay panels.
+
+    Args:
+        task: task registry key (``fgo_studio.sim.TASKS``).
+        host: interface to bind (``127.0.0.1`` = this machine only).
+        port: port to bind; 0 picks a free one; a busy port makes viser try the next ones.
+        dataset: optional dataset folder that the Replay panel opens at start.
+        env: an already built env to use instead of building one (it is closed by :meth:`close`).
+        verbose: let viser print its own start-up banner.
+    """
+
+    def __init__(
+        self,
+        task: str = "lift",
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        dataset: str | os.PathLike | None = None,
+        env: "SimEnv | None" = None,
+        verbose: bool = True,
+    ) -> None:
+        import viser
+        from mjviser import ViserMujocoScene
+
+        from fgo_studio.sim import make_env
+        from viewers.panels import ReplayPanel, SimulationPanel
+        from viewers.worker import Worker
+
+        self.env = env if env is not None else make_env(task, obs_mode="lowdim", seed=0)
+        self.server = viser.ViserServer(host=host, port=port, label="FGO Studio", verbose=verbose)
+        self.host = host
+        self._closed = False
+        self.scene_updates = 0
+        self._scene_lock = threading.Lock()
+        try:
+            self.server.gui.configure_theme(control_width="medium")
+            self.scene = ViserMujocoScene(self.server, self.env.raw.sim.model._model, num_envs=1)
+            self._show_only_visual_geoms()
+            self.server.initial_camera.position = CAMERA_POSITION
+            self.server.initial_camera.look_at = CAMERA_LOOK_AT
+            self.worker = Worker(rate_hz=self.env.spec.control_freq, on_error=self._on_worker_error)
+            self.server.gui.add_markdown(f"**FGO Studio** · task `{self.env.spec.name}`")
+            tabs = self.server.gui.add_tab_group()
+            self.simulation = SimulationPanel(self, tabs)
+            self.replay = ReplayPanel(self, tabs, dataset=dataset)
+            self.panels = [self.simulation, self.replay]
+            self.worker.submit(self.simulation.reset, 0).result(timeout=60)
+        except BaseException:
+            self.close()
+            raise
+
+    # --- scene ---------------------------------------------------------------------------------
+    def _show_only_visual_geoms(self) -> None:
+        scene = self.scene
+        scene.camera_tracking_enabled = False  # the world frame stays put; the table is the reference
+        scene.geom_groups_visible = [g in VISUAL_GEOM_GROUPS for g in range(6)]
+        scene.site_groups_visible = [False] * 6
+        # mjviser has no public setter for the group lists; this is what its own group GUI calls.
+        with scene._update_lock:
+            scene._sync_visibilities()
+
+    def push_scene(self) -> None:
+        """Send the env's current body poses to the browsers (call on the worker thread)."""
+        with self._scene_lock:
+            self.scene.update_from_mjdata(self.env.raw.sim.data._data)
+            self.scene_updates += 1
+
+    def body_handle_name(self, body: str, group: int = 1) -> str:
+        """Scene node name of a moving body's geoms in ``group`` (``/bodies/<body>/group<g>``)."""
+        return f"/bodies/{body}/group{group}"
+
+    def scene_node(self, name: str):
+        """The viser scene handle named ``name``; raise ``KeyError`` listing the body nodes."""
+        nodes = self.server.scene._handle_from_node_name
+        if name not in nodes:
+            bodies = sorted(n for n in nodes if n.startswith("/bodies/"))
+            raise KeyError(f"scene node {name!r} not found; available: {bodies}")
+        return nodes[name]
+
+    def scene_position(self, body: str) -> np.ndarray:
+        """World position ``(3,)`` [m] of ``body`` as last sent to the browsers."""
+        return np.asarray(self.scene_node(self.body_handle_name(body)).batched_positions[0], dtype=np.float64).copy()
+
+    # --- panels --------------------------------------------------------------------------------
+    def activate(self, panel) -> None:
+        """``panel`` takes over the simulator: every other panel stops playing."""
+        for p in getattr(self, "panels", []):
+            if p is not panel:
+                p.pause()
+
+    def notify(self, title: str, body: str, color: str | None = None) -> None:
+        """Show a notification in every connected browser."""
+        for client in self.server.get_clients().values():
+            try:
+                client.add_notification(title, body, color=color, auto_close_seconds=10.0)
+            except Exception:  # pragma: no cover - a client that just left
+                log.debug("notification to client %s failed", client.client_id, exc_info=True)
+
+    def _on_worker_error(self, label: str, e: BaseException) -> None:
+        log.warning("studio: %s failed: %s", label, e)
+
+    # --- life cycle ----------------------------------------------------------------------------
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "") else ("[::1]" if self.host == "::" else self.host)
+        return f"http://{host}:{self.port}"
+
+    def close(self) -> None:
+        """Stop the worker, close the dataset and the env, stop the server (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        worker = getattr(self, "worker", None)
+        if worker is not None:
+            worker.close()
+        replay = getattr(self, "replay", None)
+        if replay is not None:
+            replay.close()
+        try:
+            self.server.stop()
+        finally:
+            self.env.close()
+
+    def __enter__(self) -> "StudioApp":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
