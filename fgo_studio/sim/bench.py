@@ -45,8 +45,9 @@ def _ms(fn, n: int) -> float:
     return 1e3 * (time.perf_counter() - t) / n
 
 
-def _robosuite_camera_step_s(spec, n: int) -> float:
-    """Seconds per step of robosuite with its own camera observations (the original smoke test)."""
+def _robosuite_camera_step_s(spec, n: int, reflections: bool = True) -> float:
+    """Seconds per step of robosuite with its own camera observations (the original smoke test:
+    84x84 depth from every task camera, RGB too, floor reflection on)."""
     import numpy as np
     import robosuite as suite
 
@@ -58,6 +59,8 @@ def _robosuite_camera_step_s(spec, n: int) -> float:
         camera_depths=True, camera_heights=84, camera_widths=84, control_freq=int(spec.control_freq), hard_reset=False,
     )
     obs = env.reset()
+    if not reflections:
+        env.sim.model._model.mat_reflectance[:] = 0.0
     from scipy.spatial.transform import Rotation
 
     a = np.r_[obs["robot0_eef_pos"], Rotation.from_quat(obs["robot0_eef_quat_site"]).as_rotvec(), -1.0]
@@ -120,6 +123,7 @@ def main(argv: list[str], prog: str) -> int:
     bar.update()
     if cfg.robosuite_cameras:
         res["robosuite_camera_obs_step_s"] = _robosuite_camera_step_s(spec, 10)
+        res["robosuite_camera_obs_no_reflection_step_s"] = _robosuite_camera_step_s(spec, 10, reflections=False)
         bar.update()
     if cfg.episodes > 0 and spec.name in EXPERTS:
         env = make_env(spec.name, obs_mode="lowdim", seed=0)
@@ -151,6 +155,8 @@ def main(argv: list[str], prog: str) -> int:
                      f"{v['render_ms']:.1f} / {v['backproject_crop_ms']:.1f} / {v['fps_ms']:.1f}, {v['points_in_box']}"))
     if "robosuite_camera_obs_step_s" in res:
         rows.append(("robosuite camera obs (RGB+depth 84px, reflections) [s/step]", f"{res['robosuite_camera_obs_step_s']:.3f}"))
+        rows.append(("robosuite camera obs (RGB+depth 84px, no reflection) [s/step]",
+                     f"{res['robosuite_camera_obs_no_reflection_step_s']:.3f}"))
     if "record_pc_s_per_episode" in res:
         rows.append((f"noisy expert episode with point clouds [s] ({wins}/{cfg.episodes} ok)", f"{res['record_pc_s_per_episode']:.1f}"))
         rows.append(("  50 such episodes, extrapolated [min] (target < 30)", f"{res['record_pc_50_episodes_min_extrapolated']:.1f}"))
