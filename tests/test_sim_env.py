@@ -194,3 +194,29 @@ def test_expert_success_rates(task):
         assert _success_rate(env, task, 20, noise=True, seed0=100) >= 0.80
     finally:
         env.close()
+
+
+def test_osmesa_backend_gives_the_same_world_frame_cloud(pc_env, tmp_path):
+    """The OSMesa fallback (a real subprocess with MUJOCO_GL=osmesa) sees the same geometry as EGL."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "pc.npy"
+    code = (
+        "import numpy as np\n"
+        "from fgo_studio.sim import make_env\n"
+        "from fgo_studio.sim.gl import ensure_headless_gl\n"
+        "env = make_env('lift', obs_mode='pointcloud', seed=0)\n"
+        "assert ensure_headless_gl() == 'osmesa'\n"
+        "np.save(r'%s', env.reset(seed=4)['point_cloud_frontview'])\n" % out
+    )
+    env_vars = {**os.environ, "MUJOCO_GL": "osmesa", "PYOPENGL_PLATFORM": "osmesa"}
+    r = subprocess.run([sys.executable, "-c", code], env=env_vars, capture_output=True, text=True, timeout=180)
+    if r.returncode != 0 and "glGetError" in r.stderr:
+        pytest.skip("libosmesa6 is not installed")
+    assert r.returncode == 0, r.stderr[-2000:]
+    theirs = np.load(out)
+    mine = pc_env.reset(seed=4)["point_cloud_frontview"]
+    d = np.linalg.norm(mine[:, None, :] - theirs[None, :, :], axis=-1)
+    chamfer = 0.5 * (d.min(1).mean() + d.min(0).mean())
+    assert chamfer < 0.005

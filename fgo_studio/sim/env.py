@@ -16,6 +16,7 @@ import numpy as np
 
 from fgo_studio.errors import ConfigError
 from fgo_studio.sim.actions import check_abs10, delta7_from_abs10, make_abs10, osc_absolute_from_abs10
+from fgo_studio.sim.gl import set_default_backend
 from fgo_studio.sim.observations import ObservationPipeline, ObsMode
 from fgo_studio.sim.tasks import TaskSpec, get_task
 
@@ -50,6 +51,7 @@ class SimEnv:
     def __init__(self, spec: TaskSpec, obs_mode: ObsMode = "lowdim", seed: int | None = None, render: bool | None = None) -> None:
         if obs_mode not in ("lowdim", "pointcloud"):
             raise ConfigError(f"obs_mode must be 'lowdim' or 'pointcloud', got {obs_mode!r}")
+        set_default_backend()  # before mujoco is imported: it reads MUJOCO_GL once
         _quiet_robosuite()
         import robosuite as suite
 
