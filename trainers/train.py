@@ -330,13 +330,21 @@ def train(cfg: TrainConfig, cancel: CancelToken | None = None, stop_at: int | No
     bar.close()
     if status == "finished" and step < cfg.steps:
         status = "stopped"
+    checksums = None
+    if info.distributed:  # every rank must hold the same weights after DDP's gradient all-reduce
+        import torch.distributed as dist
+
+        mine = torch.stack([p.detach().double().sum() for p in policy.parameters()]).sum().reshape(1).to(dev)
+        gathered = [torch.zeros_like(mine) for _ in range(info.world_size)]
+        dist.all_gather(gathered, mine)
+        checksums = [float(g.item()) for g in gathered]
     latest = None
     if info.is_main:
         if last_saved != step:
             no_val_yet = not run.best.exists() and (val_ds is None or cfg.val_every == 0)
             save(tag_best=no_val_yet)  # without a validation split, best = last
         latest = run.latest
-        log.write("status", step, state=status)
+        log.write("status", step, state=status, **({"param_checksums": checksums} if checksums else {}))
     teardown(info)
     return TrainResult(status=status, step=step, run_dir=run.root, latest=latest,
                        best_val=None if math.isinf(best_val) else best_val)
