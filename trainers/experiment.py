@@ -1,0 +1,137 @@
+"""``fgo-studio experiment smoothness``: DP3 vs FGO (and a post-hoc low-pass) on noisy Lift demos.
+
+Steps, each resumable (running the command again on the same ``--out`` continues):
+
+1. generate ``--demos`` Lift demonstrations with the scripted expert and the human-likeness
+   noise model (``fgo_studio.data.generate.generate_dataset``) into ``DIR/data/``;
+2. train DP3 and FGO with the same preset, budget, batch and seed into ``DIR/runs/{dp3,fgo}``;
+3. evaluate DP3, DP3 + low-pass (``f = --lowpass``) and FGO on the same ``--episodes`` seeds
+   (latest checkpoint, EMA weights) into ``DIR/eval/``;
+4. print the paper-style table (success rate, ATV, JerkRMS, latency; the obs mode that ran) and
+   write it to ``DIR/results.md`` and ``DIR/results.json``.
+
+The defaults are sized for a 2-core CPU with ``--obs lowdim`` (see the README for timings).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+
+@dataclass(frozen=True)
+class SmoothnessArgs:
+    """Train DP3 and FGO on noisy Lift demonstrations and compare success and smoothness."""
+
+    out: str = "runs/smoothness"
+    """Experiment folder (data/, runs/, eval/, results.md, results.json)."""
+    obs: Literal["lowdim", "pointcloud"] = "lowdim"
+    episodes: int = 50
+    """Evaluation episodes (seeds seed .. seed+episodes-1, the same for every method)."""
+    demos: int = 20
+    """Demonstrations to generate (the paper uses 20 on robosuite Lift)."""
+    noise: Literal["human", "none"] = "human"
+    train_steps: int = 4000
+    """Optimiser steps per policy (same for DP3 and FGO)."""
+    batch_size: int = 64
+    preset: Literal["cpu-small", "paper"] = "cpu-small"
+    seed: int = 0
+    """Seed of the demonstrations, of both trainings and of the evaluation episodes."""
+    lowpass: int = 4
+    """Cut-off of the post-hoc low-pass baseline applied to DP3's chunks."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    threads: int | None = None
+    """torch CPU threads (None = torch's default)."""
+    max_steps: int | None = None
+    """Cap on control steps per evaluation episode (default: the task's 200)."""
+
+
+def _phase(name: str, t0: float, timings: dict[str, float]) -> None:
+    timings[name] = time.perf_counter() - t0
+    print(f"[smoothness] {name}: {timings[name] / 60:.1f} min")
+
+
+def run_smoothness(args: SmoothnessArgs) -> dict:
+    """Run the whole experiment; returns the results dict also written to ``DIR/results.json``."""
+    from fgo_studio.data.generate import generate_dataset
+    from trainers.evaluate import EvalConfig, format_table, results_rows, run_eval
+    from trainers.run_folder import write_json_atomic
+    from trainers.train import train
+    from trainers.train_config import TrainConfig
+
+    root = Path(args.out)
+    root.mkdir(parents=True, exist_ok=True)
+    timings: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    data = root / "data" / f"lift_{args.noise}_{args.obs}.zarr"
+    gen = generate_dataset("lift", args.demos, noise=args.noise, seed=args.seed, out=data, obs_mode=args.obs, progress=True)
+    _phase("generate", t0, timings)
+
+    ckpts = {}
+    for name in ("dp3", "fgo"):
+        t0 = time.perf_counter()
+        cfg = TrainConfig(dataset=str(data), out=str(root / "runs" / name), policy=name, preset=args.preset, obs=args.obs,
+                          steps=args.train_steps, batch_size=args.batch_size, seed=args.seed, device=args.device,
+                          threads=args.threads, resume=True, ckpt_every=max(1, args.train_steps // 4),
+                          val_every=max(1, args.train_steps // 10))
+        res = train(cfg)
+        ckpts[name] = str(res.latest)
+        _phase(f"train {name}", t0, timings)
+
+    evals = {}
+    common = dict(episodes=args.episodes, seed=args.seed, device=args.device, threads=args.threads, max_steps=args.max_steps)
+    t0 = time.perf_counter()
+    evals["plain"] = run_eval(EvalConfig(checkpoints=(ckpts["dp3"], ckpts["fgo"]), out=str(root / "eval" / "plain.json"), **common))
+    _phase("eval dp3 + fgo", t0, timings)
+    t0 = time.perf_counter()
+    evals["lowpass"] = run_eval(EvalConfig(checkpoints=(ckpts["dp3"],), baseline=f"lowpass{args.lowpass}",
+                                           out=str(root / "eval" / f"dp3_lowpass{args.lowpass}.json"), **common))
+    _phase("eval dp3 + low-pass", t0, timings)
+
+    by = {c["policy"]: c for c in evals["plain"]["checkpoints"]}
+    rows = [results_rows({**evals["plain"], "checkpoints": [by["dp3"]]}, "DP3")[0],
+            results_rows(evals["lowpass"], f"DP3 + low-pass (f={args.lowpass})")[0],
+            results_rows({**evals["plain"], "checkpoints": [by["fgo"]]}, "FGO")[0]]
+    j_dp3 = by["dp3"]["aggregate"]["jerk_rms"]["mean"]
+    j_fgo = by["fgo"]["aggregate"]["jerk_rms"]["mean"]
+    jerk_change = 100.0 * (j_fgo - j_dp3) / j_dp3 if j_dp3 else float("nan")
+    header = (f"Lift, obs **{args.obs}**, {args.demos} demonstrations (noise: {args.noise}), {args.train_steps} training steps "
+              f"per policy (preset {args.preset}, batch {args.batch_size}, seed {args.seed}), {args.episodes} evaluation "
+              f"episodes on the same seeds {args.seed}..{args.seed + args.episodes - 1}, latest checkpoint (EMA).")
+    table = format_table(rows)
+    md = "\n".join([
+        "# Smoothness experiment", "", header, "", table, "",
+        f"FGO vs DP3 JerkRMS: {jerk_change:+.1f}% (paper, Can: −20%).",
+        "ATV in action units per control step over the first 32 executed commands; JerkRMS in rad/s³ from the "
+        "joint positions over the first 32 control steps (Δt = 1/20 s); latency in ms per chunk inference.",
+        "", "Phase times (min): " + ", ".join(f"{k} {v / 60:.1f}" for k, v in timings.items()), "",
+    ])
+    results = {"args": asdict(args), "dataset": gen, "checkpoints": ckpts, "rows": rows, "jerk_change_percent": jerk_change,
+               "timings_s": timings, "evaluations": {k: v for k, v in evals.items()}}
+    write_json_atomic(root / "results.json", results)
+    tmp = root / ".results.md.tmp"
+    tmp.write_text(md)
+    tmp.replace(root / "results.md")
+    print(header)
+    print(table)
+    print(f"FGO vs DP3 JerkRMS: {jerk_change:+.1f}%")
+    print(f"wrote {root / 'results.md'} and {root / 'results.json'}")
+    return results
+
+
+def main(argv: list[str], prog: str) -> int:
+    args = tyro.cli(SmoothnessArgs, args=argv, prog=prog)
+    run_smoothness(args)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    import sys
+
+    raise SystemExit(main(sys.argv[1:], "fgo-studio experiment smoothness"))
