@@ -220,3 +220,42 @@ def test_osmesa_backend_gives_the_same_world_frame_cloud(pc_env, tmp_path):
     d = np.linalg.norm(mine[:, None, :] - theirs[None, :, :], axis=-1)
     chamfer = 0.5 * (d.min(1).mean() + d.min(0).mean())
     assert chamfer < 0.005
+
+
+def test_depth_shows_visual_geoms_only_and_matches_robosuites_depth(pc_env):
+    """Our depth equals robosuite's own render (get_real_depth_map) where only visual geoms are
+    drawn, and invisible sites / collision hulls never reach the point cloud."""
+    import mujoco
+    from robosuite.utils.binding_utils import MjRenderContextOffscreen
+    from robosuite.utils.camera_utils import get_real_depth_map
+
+    env = pc_env
+    env.reset(seed=1)
+    sim = env.raw.sim
+    cams = env.pipeline.cameras
+    ours = cams.depth("frontview")
+    size = env.spec.size_of("frontview")
+    if sim._render_context_offscreen is None:
+        sim.add_render_context(MjRenderContextOffscreen(sim, device_id=-1))
+    ctx = sim._render_context_offscreen
+    ctx.vopt.geomgroup[:] = 0
+    ctx.vopt.geomgroup[1] = 1
+    ctx.vopt.sitegroup[:] = 0
+    _, dep = sim.render(camera_name="frontview", width=size, height=size, depth=True)
+    theirs = get_real_depth_map(sim, dep)[::-1]  # robosuite's images are upside down
+    np.testing.assert_allclose(np.median(np.abs(theirs - ours)), 0.0, atol=0.003)
+    # inside the workspace box both depth maps give the same world points (a few edge pixels and
+    # the float32 z-buffer precision of robosuite's path differ)
+    from fgo_studio.sim.pointcloud import crop_to_box, depth_to_world
+
+    K, T = cams.intrinsics("frontview"), cams.extrinsics("frontview")
+    lo, hi = env.spec.crop_box
+    a = crop_to_box(depth_to_world(ours, K, T), lo, hi)
+    b = crop_to_box(depth_to_world(theirs, K, T), lo, hi)
+    assert abs(len(a) - len(b)) < 0.05 * len(a)
+    d = np.linalg.norm(a[:, None] - b[None], axis=-1)
+    assert 0.5 * (d.min(1).mean() + d.min(0).mean()) < 0.003
+    # hiding the markers matters: with sites and collision geoms drawn, pixels change
+    r = cams.renderer("frontview")
+    r.update_scene(sim.data._data, camera="frontview", scene_option=mujoco.MjvOption())
+    assert (np.abs(np.array(r.render()) - ours) > 1e-4).sum() > 50

@@ -1,7 +1,8 @@
 """Depth-only off-screen rendering of robosuite cameras with ``mujoco.Renderer``.
 
-Only the depth buffer is rendered and read back (no RGB), with reflections, shadows and the
-skybox turned off in this renderer's scene: on a CPU (Mesa EGL / OSMesa) those are what made
+Only the depth buffer is rendered and read back (no RGB), only visual geoms are drawn (no
+collision geoms, no invisible sites), and reflections, shadows and the skybox are turned off in
+this renderer's scene: on a CPU (Mesa EGL / OSMesa) those are what made
 robosuite's own camera observations slow (DESIGN.md: reflection alone ≈ 50 ms per camera).
 The simulator's model is not modified, so viewers still show reflections.
 """
@@ -14,6 +15,9 @@ import numpy as np
 
 from fgo_studio.errors import ObservationError
 from fgo_studio.sim.pointcloud import check_depth, crop_to_box, depth_to_world, farthest_point_sample
+
+VISUAL_GEOM_GROUP = 1
+"""robosuite's geom group of visual meshes (0 = collision, 2 = eef target markers)."""
 
 
 class DepthCameras:
@@ -45,6 +49,13 @@ class DepthCameras:
             for f in (mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_SKYBOX):
                 r.scene.flags[f] = 0
             self._renderers[size] = r
+        # What a depth camera sees: visual geoms only (group 1). robosuite puts collision geoms in
+        # group 0 (coarser hulls over the visual meshes) and eef-target markers in group 2; sites
+        # are invisible markers (alpha 0) that would still write depth. All of those are hidden.
+        self.scene_option = mujoco.MjvOption()
+        self.scene_option.geomgroup[:] = 0
+        self.scene_option.geomgroup[VISUAL_GEOM_GROUP] = 1
+        self.scene_option.sitegroup[:] = 0
         self.far = float(model.vis.map.zfar * model.stat.extent)
         atexit.register(self.close)  # free the GL context before EGL is torn down at exit
 
@@ -55,7 +66,7 @@ class DepthCameras:
     def depth(self, camera: str) -> np.ndarray:
         """Metric z-depth ``(size, size)`` float32 [m] of ``camera`` for the current ``sim.data``."""
         r = self.renderer(camera)
-        r.update_scene(self.sim.data._data, camera=camera)
+        r.update_scene(self.sim.data._data, camera=camera, scene_option=self.scene_option)
         d = np.array(r.render(), dtype=np.float32, copy=True)
         return check_depth(d, self.far, camera)
 

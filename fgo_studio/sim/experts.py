@@ -46,6 +46,8 @@ class Phase:
     """The phase gives up (and the next begins) after this many steps."""
     done: Callable[["ScriptedExpert", object], bool] | None = None
     """Extra exit test ``(expert, env) -> bool`` that must also hold (e.g. a held object aligned)."""
+    speed: float | None = None
+    """Carrot speed limit [m/s] in this phase (default: the expert's ``max_speed``)."""
 
 
 def _body_pos(env, body: str) -> np.ndarray:
@@ -114,7 +116,7 @@ class ScriptedExpert:
         dt = env.spec.dt
         d = goal_pos - self.cmd_pos
         n = float(np.linalg.norm(d))
-        step = self.max_speed * dt
+        step = (ph.speed if ph.speed is not None else self.max_speed) * dt
         self.cmd_pos = goal_pos.copy() if n <= step else self.cmd_pos + d * (step / n)
         rel = Rotation.from_matrix(goal_R @ self.cmd_R.T)
         ang = float(np.linalg.norm(rel.as_rotvec()))
@@ -150,7 +152,7 @@ class ScriptedExpert:
         dyaw = _wrap(yaw_target - _yaw_of(self.R0), period)
         return Rotation.from_euler("z", dyaw).as_matrix() @ self.R0
 
-    def carry_goal(self, env, body: str, desired: np.ndarray, R_goal: np.ndarray, max_fix: float = 0.03, gain: float = 0.15) -> np.ndarray:
+    def carry_goal(self, env, body: str, desired: np.ndarray, R_goal: np.ndarray, max_fix: float = 0.03, gain: float = 0.04) -> np.ndarray:
         """Eef goal that brings the held ``body`` to ``desired`` [m].
 
         Open loop from the body's offset in the eef frame (measured once, after the grasp),
@@ -364,15 +366,14 @@ class SquareExpert(ScriptedExpert):
         def nut_over_peg(s, env):
             err = _body_pos(env, self.body)[:2] - self.peg[:2]
             yaw = _wrap(_yaw_of(_body_R(env, self.body)), np.pi / 2)
-            return bool(np.linalg.norm(err) < 0.003 and abs(yaw) < np.radians(4))
+            tilt = np.degrees(np.arccos(np.clip(_body_R(env, self.body)[2, 2], -1.0, 1.0)))
+            return bool(np.linalg.norm(err) < 0.003 and abs(yaw) < np.radians(4) and tilt < 3.0)
 
         def over(s, env):
             return s.carry_goal(env, self.body, [self.peg[0], self.peg[1], 1.0], place_R(env)), place_R(env)
 
         def lower(s, env):
-            # freeze the xy correction found above the peg; only descend
-            fixed = s.remember("over_goal", lambda: s.carry_goal(env, self.body, [self.peg[0], self.peg[1], 1.0], place_R(env)))
-            return fixed - [0, 0, 1.0 - LOWER_NUT_Z], place_R(env)
+            return s.carry_goal(env, self.body, [self.peg[0], self.peg[1], LOWER_NUT_Z], place_R(env)), place_R(env)
 
         def release(s, env):
             return s.remember("release", lambda: env.eef_pose()[0]), place_R(env)
@@ -386,8 +387,8 @@ class SquareExpert(ScriptedExpert):
             Phase("grasp", at, 1.0, tol=0.02, wait=6),
             Phase("lift", lift, 1.0, tol=0.02),
             Phase("turn", turn, 1.0, tol=0.02, wait=3),
-            Phase("over", over, 1.0, tol=0.03, wait=2, max_steps=150, done=nut_over_peg),
-            Phase("lower", lower, 1.0, tol=0.006, max_steps=80),
+            Phase("over", over, 1.0, tol=0.03, wait=2, max_steps=200, done=nut_over_peg, speed=0.12),
+            Phase("lower", lower, 1.0, tol=0.03, wait=2, max_steps=120, done=nut_over_peg, speed=0.05),
             Phase("release", release, -1.0, tol=0.05, wait=6),
             Phase("retreat", retreat, -1.0, tol=0.02),
             Phase("hold", retreat, -1.0, tol=1.0, wait=1000, max_steps=1000),
@@ -401,7 +402,7 @@ EXPERTS: dict[str, type[ScriptedExpert]] = {
 }
 """Experts that reach >= 95 % success with noise off (``tests/test_sim_env.py``, slow)."""
 
-EXPERIMENTAL_EXPERTS: dict[str, type[ScriptedExpert]] = {"square": SquareExpert}
+EXPERIMENTAL_EXPERTS: dict[str, type[ScriptedExpert]] = {"square": SquareExpert}  # noqa: E501
 """Not reliable yet: SquareExpert placed the nut in 1 of 6 clean trials (the nut, held by its
 handle, tilts and jams on the peg's top). ``make_expert("square", experimental=True)`` builds it."""
 
