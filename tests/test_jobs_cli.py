@@ -1,0 +1,73 @@
+"""CLI: jobs list/cancel on real job folders, eval jobs, one-line errors, the bench JSON line."""
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import torch
+
+from fgo_studio.checkpoint import save_checkpoint
+from fgo_studio.cli import main as cli_main
+from fgo_studio.config import make_policy_config
+from fgo_studio.policies import make_policy
+from trainers.jobs import JobManager
+
+SLEEPER = "import signal, sys, time\nsignal.signal(signal.SIGTERM, lambda *a: sys.exit(0))\ntime.sleep(60)"
+
+
+def test_jobs_list_and_cancel_cli(tmp_path, capsys):
+    jm = JobManager(tmp_path)
+    jm.submit("command", {"argv": [sys.executable, "-c", SLEEPER]}, name="sleepy")
+    jm.submit("command", {"argv": [sys.executable, "-c", "pass"]}, name="waiting")
+    assert cli_main(["jobs", "list", "--root", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "sleepy" in out and "running" in out and "waiting" in out and "queued" in out
+    assert cli_main(["jobs", "cancel", "sleepy", "--root", str(tmp_path), "--wait", "30"]) == 0
+    assert "sleepy: cancelled" in capsys.readouterr().out
+    assert JobManager(tmp_path).wait("waiting", timeout=30).state == "finished"  # the freed slot started it
+    assert cli_main(["jobs", "cancel", "nope", "--root", str(tmp_path)]) == 2
+    assert "no job 'nope'" in capsys.readouterr().err
+
+
+def test_eval_job_writes_results_and_progress(tmp_path):
+    torch.manual_seed(0)
+    cfg = make_policy_config("dp3", {"agent_pos": (16,), "object_state": (10,)}, 10, preset="cpu-small")
+    import dataclasses
+
+    cfg = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network, down_dims=(8, 16)),
+                              scheduler=dataclasses.replace(cfg.scheduler, num_inference_steps=2))
+    pol = make_policy(cfg)
+    pol.set_normalizer_stats({"action": {"min": -np.ones(10), "max": np.ones(10)},
+                              "agent_pos": {"min": -np.ones(16), "max": np.ones(16)},
+                              "object_state": {"min": -np.ones(10), "max": np.ones(10)}})
+    ck = save_checkpoint(tmp_path / "p.pt", pol, extra={"step": 1})
+    jm = JobManager(tmp_path / "runs")
+    out = tmp_path / "runs" / "res.json"
+    jm.submit("eval", {"config": {"checkpoints": [str(ck)], "episodes": 2, "max_steps": 8, "out": str(out), "threads": 1}}, name="e")
+    rec = jm.wait("e", timeout=120)
+    assert rec.state == "finished", (tmp_path / "runs" / "e" / "worker.log").read_text()[-2000:]
+    res = json.loads(out.read_text())
+    assert [e["seed"] for e in res["checkpoints"][0]["episodes"]] == [0, 1]
+    prog = [e["progress"] for e in jm.events("e") if e["event"] == "eval"]
+    assert prog == [0.5, 1.0]
+
+
+def test_train_cli_bad_dataset_is_one_line_error(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "fgo_studio.cli", "train", "--dataset", str(tmp_path / "nope.zarr"),
+                        "--out", str(tmp_path / "r"), "--steps", "1"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2
+    assert "error: no dataset at" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_bench_train_json_is_last_line():
+    p = subprocess.run([sys.executable, "-m", "fgo_studio.cli", "bench", "train", "--steps", "2", "--rounds", "2",
+                        "--warmup", "1", "--batch-size", "4", "--eval-episodes", "0", "--threads", "1", "--json"],
+                       capture_output=True, text=True, timeout=180)
+    assert p.returncode == 0, p.stderr[-2000:]
+    lines = p.stdout.strip().splitlines()
+    rec = json.loads(lines[-1])
+    assert rec["bench"] == "train" and rec["dp3_samples_per_s"] > 0 and rec["fgo_samples_per_s"] > 0
+    assert rec["fgo_dp3_step_ratio"] == rec["fgo_step_ms"] / rec["dp3_step_ms"]
+    assert any("FGO/DP3 step-time ratio" in line for line in lines[:-1])  # the human table comes first
