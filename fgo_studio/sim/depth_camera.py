@@ -92,6 +92,10 @@ class DepthCameras:
         return farthest_point_sample(pts, n_points, camera)
 
     def close(self) -> None:
-        for r in self._renderers.values():
-            r.close()
-        self._renderers = {}
+        """Free the GL contexts (safe to call twice, and at interpreter exit)."""
+        renderers, self._renderers = self._renderers, {}
+        for r in renderers.values():
+            try:
+                r.close()
+            except Exception:  # noqa: BLE001 - at exit EGL may already be torn down; nothing to free then
+                pass
