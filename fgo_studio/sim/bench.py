@@ -138,7 +138,7 @@ def main(argv: list[str], prog: str) -> int:
         dt = time.perf_counter() - t
         env.close()
         res.update(episodes=cfg.episodes, episodes_success=wins, episode_steps_mean=steps / cfg.episodes,
-                   record_pc_s_per_episode=dt / cfg.episodes, record_pc_50_episodes_min_extrapolated=50 * dt / cfg.episodes / 60)
+                   record_pc_s_per_episode=dt / cfg.episodes, record_pc_50_episodes_min=50 * dt / cfg.episodes / 60)
     bar.close()
 
     out = sys.stderr if cfg.json else sys.stdout
@@ -159,7 +159,8 @@ def main(argv: list[str], prog: str) -> int:
                      f"{res['robosuite_camera_obs_no_reflection_step_s']:.3f}"))
     if "record_pc_s_per_episode" in res:
         rows.append((f"noisy expert episode with point clouds [s] ({wins}/{cfg.episodes} ok)", f"{res['record_pc_s_per_episode']:.1f}"))
-        rows.append(("  50 such episodes, extrapolated [min] (target < 30)", f"{res['record_pc_50_episodes_min_extrapolated']:.1f}"))
+        how = "measured" if cfg.episodes == 50 else f"extrapolated from {cfg.episodes}"
+        rows.append((f"  50 such episodes, {how} [min] (target < 30)", f"{res['record_pc_50_episodes_min']:.1f}"))
     w = max(len(r[0]) for r in rows)
     print(f"bench sim: task {spec.name}", file=out)
     for k, v in rows:
