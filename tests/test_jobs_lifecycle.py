@@ -117,6 +117,8 @@ def test_bad_kind_and_unknown_id(tmp_path):
     jm = JobManager(tmp_path)
     with pytest.raises(ConfigError, match="unknown job kind"):
         jm.submit("sleep", {})
+    with pytest.raises(ConfigError, match="folder name"):
+        jm.submit("command", child(1), name="../escape")
     with pytest.raises(JobError, match="no job"):
         jm.get("nope")
     jm.submit("command", child(1), name="x")

@@ -20,7 +20,6 @@ are mean ± std over episodes. Results go to a JSON file (written atomically) an
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import time
 from collections import deque
@@ -175,7 +174,6 @@ def run_eval(cfg: EvalConfig, cancel: Any = None, run_dir: str | os.PathLike | N
         task = "lift"  # synthetic test data mirrors Lift's observation shapes
     seeds = [cfg.seed + i for i in range(cfg.episodes)]
     log = EventLog(Path(run_dir) / "events.jsonl") if run_dir else None
-    torch.set_grad_enabled(False)
     # the model (e.g. Lift's cube size) is drawn from the dataset's model seed, as in training data
     model_seed = run_cfg.get("model_seed")
     model_seed = MODEL_SEED if model_seed is None else int(model_seed)
@@ -194,7 +192,8 @@ def run_eval(cfg: EvalConfig, cancel: Any = None, run_dir: str | os.PathLike | N
                 if log:
                     log.write("eval", done[0], checkpoint=str(path), progress=done[0] / total, episode=ep)
 
-            eps = evaluate_policy(ck.policy, env, seeds, cfg.baseline, cfg.max_steps, progress=tick, cancel=cancel)
+            with torch.no_grad():  # a context, not set_grad_enabled: must not leak into the caller
+                eps = evaluate_policy(ck.policy, env, seeds, cfg.baseline, cfg.max_steps, progress=tick, cancel=cancel)
             agg = aggregate(eps)
             entry = {"checkpoint": str(path), "policy": ck.config.policy, "step": ck.extra.get("step"),
                      "uses_ema": ck.uses_ema, "aggregate": agg, "episodes": eps}

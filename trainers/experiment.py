@@ -15,7 +15,6 @@ The defaults are sized for a 2-core CPU with ``--obs lowdim`` (see the README fo
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path

@@ -20,6 +20,7 @@ with status ``cancelled``.
 from __future__ import annotations
 
 import os
+import re
 import secrets
 import signal
 import subprocess
@@ -147,6 +148,8 @@ class JobManager:
         if kind not in JOB_KINDS:
             raise ConfigError(f"unknown job kind {kind!r}; expected one of {JOB_KINDS}")
         job_id = name or f"{time.strftime('%Y%m%d-%H%M%S')}-{kind}-{secrets.token_hex(2)}"
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", job_id):
+            raise ConfigError(f"job name must be letters, digits, '.', '_' or '-' (a folder name), got {job_id!r}")
         run = RunFolder(self._dir(job_id))
         if run.job.exists():
             raise JobError(f"job {job_id!r} already exists in {run.root}; pick another name")

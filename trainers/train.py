@@ -173,15 +173,12 @@ def train(cfg: TrainConfig, cancel: CancelToken | None = None, stop_at: int | No
     info: DistInfo = setup(cfg.device)
     dev = info.device
     run = RunFolder(cfg.out)
-    if info.is_main:
-        run.make()
-        if run.latest.exists() and not cfg.resume:
-            raise ConfigError(
-                f"run folder {run.root} already has checkpoints; pass --resume to continue it or choose another --out"
-            )
-    log = EventLog(run.events) if info.is_main else None
+    if run.latest.exists() and not cfg.resume:
+        raise ConfigError(
+            f"run folder {run.root} already has checkpoints; pass --resume to continue it or choose another --out"
+        )
 
-    # ---- data
+    # ---- data (checked before the run folder is created)
     if not cfg.dataset:
         raise ConfigError("no dataset given; pass --dataset PATH (made by 'fgo-studio generate')")
     store = ReplayStore.open(cfg.dataset, mode="r")
@@ -196,6 +193,9 @@ def train(cfg: TrainConfig, cancel: CancelToken | None = None, stop_at: int | No
     obs_shapes = {k: tuple(store.key_info(k)[0]) for k in keys}
     action_dim = int(store.key_info("action")[0][0])
     order = BatchOrder(len(ds), cfg.batch_size, cfg.seed, info.world_size, info.rank)
+    if info.is_main:
+        run.make()
+    log = EventLog(run.events) if info.is_main else None
 
     # ---- model, optimiser, schedule
     pcfg = build_policy_config(cfg, obs_shapes, action_dim)
