@@ -317,6 +317,8 @@ class CanExpert(ScriptedExpert):
 
 LOWER_NUT_Z = 0.975
 """Nut height [m] at which the Square expert lets go (the peg's top is at 0.95 m)."""
+CARRY_NUT_Z = 1.06
+"""Nut height [m] while carrying: a nut held by its handle tilts and sags up to ~5 cm."""
 
 
 class SquareExpert(ScriptedExpert):
@@ -358,7 +360,7 @@ class SquareExpert(ScriptedExpert):
 
         def lift(s, env):
             g = s.remember("grasp", lambda: handle(env))
-            return np.array([g[0], g[1], 1.02]), grasp_R(env)
+            return np.array([g[0], g[1], CARRY_NUT_Z + 0.02]), grasp_R(env)
 
         def turn(s, env):
             return s.remember("turn_pos", lambda: env.eef_pose()[0]), place_R(env)
@@ -370,7 +372,7 @@ class SquareExpert(ScriptedExpert):
             return bool(np.linalg.norm(err) < 0.003 and abs(yaw) < np.radians(4) and tilt < 3.0)
 
         def over(s, env):
-            return s.carry_goal(env, self.body, [self.peg[0], self.peg[1], 1.0], place_R(env)), place_R(env)
+            return s.carry_goal(env, self.body, [self.peg[0], self.peg[1], CARRY_NUT_Z], place_R(env)), place_R(env)
 
         def lower(s, env):
             return s.carry_goal(env, self.body, [self.peg[0], self.peg[1], LOWER_NUT_Z], place_R(env)), place_R(env)
