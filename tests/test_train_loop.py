@@ -98,3 +98,14 @@ def test_bad_input_gives_clear_errors(dataset, tmp_path):
         train(tiny(dataset, tmp_path / "z", steps=1), progress=False)
     with pytest.raises(FGOStudioError, match="different policy config"):
         train(tiny(dataset, tmp_path / "z", steps=2, policy="dp3", resume=True), progress=False)
+
+
+def test_in_training_evaluation_logs_eval_events(dataset, tmp_path):
+    res = train(tiny(dataset, tmp_path / "e", steps=4, eval_every=2, eval_episodes=1, eval_max_steps=8, threads=1),
+                progress=False)
+    assert res.status == "finished"
+    evals = read_events(tmp_path / "e" / "events.jsonl", "eval")
+    assert [e["step"] for e in evals] == [2, 4]
+    for e in evals:
+        assert e["n_episodes"] == 1 and e["aggregate"]["success_rate"]["mean"] == 0.0
+        assert e["aggregate"]["atv"]["mean"] > 0 and e["aggregate"]["latency_ms"]["mean"] > 0

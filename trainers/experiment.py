@@ -44,8 +44,9 @@ class SmoothnessArgs:
     lowpass: int = 4
     """Cut-off of the post-hoc low-pass baseline applied to DP3's chunks."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
-    threads: int | None = None
-    """torch CPU threads (None = torch's default)."""
+    threads: int | None = 1
+    """torch CPU threads. 1 by default: on a 2-core CPU shared with the simulator (or with other
+    processes) two threads were measured to be many times slower (oversubscription); None = torch's default."""
     max_steps: int | None = None
     """Cap on control steps per evaluation episode (default: the task's 200)."""
 

@@ -278,6 +278,29 @@ def train(cfg: TrainConfig, cancel: CancelToken | None = None, stop_at: int | No
             losses.append(float(net.compute_loss(collate(val_ds, idx, dev), generator=g)))
         return sum(losses) / len(losses)
 
+    sim: dict[str, Any] = {}
+
+    def evaluate_now() -> None:
+        """Roll out the EMA policy in the simulator and log an 'eval' event (rank 0)."""
+        from fgo_studio.data.sim_env import MODEL_SEED, make_dataset_env
+        from trainers.evaluate import aggregate, evaluate_policy
+
+        if "env" not in sim:
+            task = store.attrs.get("task", "lift")
+            ms = store.attrs.get("model_seed", MODEL_SEED)
+            sim["env"] = make_dataset_env("lift" if task == "synthetic" else task,
+                                          obs_mode="pointcloud" if any(is_point_cloud_key(k) for k in keys) else "lowdim",
+                                          model_seed=int(MODEL_SEED if ms is None else ms))
+        net = ema.model if ema is not None else policy
+        was_training = net.training
+        net.eval()
+        with torch.no_grad():
+            eps = evaluate_policy(net, sim["env"], [10_000 + i for i in range(cfg.eval_episodes)], max_steps=cfg.eval_max_steps)
+        net.train(was_training)
+        agg = aggregate(eps)
+        log.write("eval", step, aggregate=agg, n_episodes=len(eps), source="training")
+        bar.set_postfix(success=f"{agg['success_rate']['mean']:.2f}")
+
     bar = tqdm(total=cfg.steps, initial=step, disable=not (progress and info.is_main) or None,
                desc=f"train {cfg.policy}", dynamic_ncols=True)
     status = "finished"
@@ -318,6 +341,8 @@ def train(cfg: TrainConfig, cancel: CancelToken | None = None, stop_at: int | No
                         improved = v < best_val
                         best_val = min(best_val, v)
                         log.write("val", step, val_loss=v, best_val=best_val)
+                if cfg.eval_every and step % cfg.eval_every == 0:
+                    evaluate_now()
                 if (cfg.ckpt_every and step % cfg.ckpt_every == 0) or improved:
                     save(tag_best=improved)
                     last_saved = step
@@ -328,6 +353,8 @@ def train(cfg: TrainConfig, cancel: CancelToken | None = None, stop_at: int | No
                 stop = True
                 break
     bar.close()
+    if "env" in sim:
+        sim["env"].close()
     if status == "finished" and step < cfg.steps:
         status = "stopped"
     checksums = None

@@ -48,6 +48,12 @@ class TrainConfig:
     """Steps between step_XXXXXXX.pt checkpoints (latest.pt is updated with each)."""
     log_every: int = 10
     """Steps between 'train' events."""
+    eval_every: int = 0
+    """Steps between simulator evaluations of the EMA policy during training (0 = never)."""
+    eval_episodes: int = 5
+    """Episodes per in-training evaluation (seeds 10_000 + i, disjoint from 'fgo-studio eval' defaults)."""
+    eval_max_steps: int | None = None
+    """Cap on control steps per in-training evaluation episode (default: the task's length)."""
     resume: bool = False
     """Continue from OUT/checkpoints/latest.pt (model, EMA, optimiser, LR, RNG, step)."""
     horizon: int = 16
@@ -71,7 +77,7 @@ class TrainConfig:
             raise ConfigError(f"warmup_steps must be >= 0 or None, got {self.warmup_steps=}")
         if self.grad_clip is not None and self.grad_clip <= 0:
             raise ConfigError(f"grad_clip must be > 0 or None, got {self.grad_clip=}")
-        for name in ("val_every", "ckpt_every", "log_every", "val_batches"):
+        for name in ("val_every", "ckpt_every", "log_every", "val_batches", "eval_every", "eval_episodes"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.obs not in ("lowdim", "pointcloud"):
