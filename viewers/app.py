@@ -27,9 +27,9 @@ log = logging.getLogger(__name__)
 VISUAL_GEOM_GROUPS = (1,)
 """MuJoCo geom groups drawn in the browser (robosuite: 0 collision, 1 visual, 2 target markers)."""
 
-CAMERA_POSITION = (1.45, -1.05, 1.65)
+CAMERA_POSITION = (0.95, -0.8, 1.45)
 """Initial browser camera position, world frame [m]: in front of the table, to the robot's right."""
-CAMERA_LOOK_AT = (-0.1, 0.0, 0.95)
+CAMERA_LOOK_AT = (-0.2, 0.0, 0.95)
 """Initial point the browser camera looks at, world frame [m] (above the table centre)."""
 
 
