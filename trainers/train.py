@@ -232,8 +232,6 @@ def train(cfg: TrainConfig, cancel: CancelToken | None = None, stop_at: int | No
         best_val = float(extra.get("best_val", math.inf))
         if log:
             log.write("status", step, state="resumed", checkpoint=str(run.latest))
-    elif cfg.resume and log:
-        log.write("status", 0, state="started", note="nothing to resume; starting at step 0")
 
     model: nn.Module = _LossModule(policy)
     if info.distributed:
