@@ -212,15 +212,26 @@ class JobManager:
         return rec
 
     def tick(self) -> list[JobRecord]:
-        """Update running jobs, then start queued ones while slots are free. Returns all jobs."""
-        recs = [self._refresh(r) for r in self.list(refresh=False)]
-        running = sum(r.state == "running" for r in recs)
-        for r in recs:
-            if running >= self.max_concurrent:
-                break
-            if r.state == "queued":
-                self._spawn(r)
-                running += 1
+        """Update running jobs, then start queued ones while slots are free. Returns all jobs.
+
+        Holds an exclusive ``flock`` on ``ROOT/.jobs.lock``, so a studio and a CLI ticking the same
+        root at once never start one queued job twice.
+        """
+        import fcntl
+
+        with open(self.root / ".jobs.lock", "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                recs = [self._refresh(r) for r in self.list(refresh=False)]
+                running = sum(r.state == "running" for r in recs)
+                for r in recs:
+                    if running >= self.max_concurrent:
+                        break
+                    if r.state == "queued":
+                        self._spawn(r)
+                        running += 1
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
         return recs
 
     poll = tick
