@@ -38,3 +38,28 @@ def test_torchrun_two_gloo_processes(tmp_path):
     ck = load_checkpoint(run / "checkpoints" / "latest.pt")
     assert ck.extra["step"] == 4 and ck.extra["world_size"] == 2
     assert {x.name for x in (run / "checkpoints").glob("*.pt")} == {"step_0000002.pt", "step_0000004.pt", "latest.pt", "best.pt"}
+
+
+@pytest.mark.slow
+def test_ddp_train_job_cancels_cleanly(tmp_path):
+    import time
+
+    from trainers.jobs import JobManager
+
+    ds = make_synthetic_store(tmp_path / "ds.zarr", n_episodes=4, T=24, seed=0)
+    jm = JobManager(tmp_path / "runs")
+    config = dict(dataset=ds, policy="fgo", steps=100000, batch_size=2, down_dims=[8, 16], val_every=0, ckpt_every=0,
+                  log_every=1, threads=1, device="cpu")
+    jm.submit("train", {"config": config, "nproc": 2, "env": {"OMP_NUM_THREADS": "1"}}, name="ddp")
+    events = tmp_path / "runs" / "ddp" / "events.jsonl"
+    deadline = time.monotonic() + 150
+    while len(read_events(events, "train")) < 2:
+        assert time.monotonic() < deadline and jm.get("ddp").state == "running", (tmp_path / "runs" / "ddp" / "worker.log").read_text()[-3000:]
+        time.sleep(0.2)
+    jm.cancel("ddp")
+    rec = jm.wait("ddp", timeout=120)
+    assert rec.state == "cancelled", (tmp_path / "runs" / "ddp" / "worker.log").read_text()[-3000:]
+    last = read_events(events, "status")[-1]
+    assert last["state"] == "cancelled" and last["param_checksums"][0] == last["param_checksums"][1]
+    ck = load_checkpoint(tmp_path / "runs" / "ddp" / "checkpoints" / "latest.pt")
+    assert ck.extra["step"] == last["step"] and ck.extra["world_size"] == 2

@@ -7,7 +7,8 @@ checkpoints and returns; the worker then exits 0 with status ``cancelled``.
 
 Spec per kind:
 
-- ``train``:   ``{"config": TrainConfig fields}`` (``out`` is forced to RUN_DIR);
+- ``train``:   ``{"config": TrainConfig fields, "nproc": 1}`` (``out`` is forced to RUN_DIR;
+  ``nproc > 1`` runs it under torchrun with DDP);
 - ``eval``:    ``{"config": EvalConfig fields}``;
 - ``render``:  ``{"argv": [...]}`` for ``fgo-studio dataset render``;
 - ``command``: ``{"argv": [...], "env": {...}}``, any program; it gets ``FGO_RUN_DIR`` in its
@@ -47,6 +48,33 @@ def _run_command(spec: dict[str, Any], run: RunFolder, token: CancelToken) -> st
     return "finished"
 
 
+def _run_torchrun(spec: dict[str, Any], run: RunFolder, token: CancelToken) -> str:
+    """A train job over ``spec["nproc"]`` processes: ``torchrun -m trainers.train_entry``."""
+    import socket
+
+    from trainers.run_folder import read_events
+    from trainers.train_config import TrainConfig
+
+    cfg = TrainConfig.from_dict({**spec.get("config", {}), "out": str(run.root)})  # validates
+    cfg_path = run.root / "train_config.json"
+    write_json_atomic(cfg_path, cfg.to_dict())
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    argv = [sys.executable, "-m", "torch.distributed.run", f"--nproc_per_node={int(spec['nproc'])}",
+            "--master_addr=127.0.0.1", f"--master_port={port}", "-m", "trainers.train_entry", str(cfg_path)]
+    try:
+        _run_command({"argv": argv, "env": spec.get("env", {})}, run, token)
+    except RuntimeError:
+        if not token.cancelled:
+            raise
+    # torchrun's own exit code after a forwarded SIGTERM is not 0; rank 0's last status decides
+    states = [e.get("state") for e in read_events(run.events, "status") if e.get("step", -1) >= 0]
+    if states and states[-1] in ("finished", "cancelled"):
+        return states[-1]
+    raise RuntimeError(f"torchrun ended without a final training status (last: {states[-1:] or 'none'})")
+
+
 def run_job(run_dir: str | os.PathLike, token: CancelToken) -> str:
     """Run the job in ``run_dir``; returns ``"finished"`` or ``"cancelled"`` (raises on failure)."""
     run = RunFolder(run_dir)
@@ -54,6 +82,8 @@ def run_job(run_dir: str | os.PathLike, token: CancelToken) -> str:
     kind = spec.get("kind")
     if kind == "command":
         return _run_command(spec, run, token)
+    if kind == "train" and int(spec.get("nproc", 1)) > 1:
+        return _run_torchrun(spec, run, token)
     if kind == "train":
         from trainers.train import TrainConfig, train
 
