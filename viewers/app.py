@@ -77,9 +77,9 @@ class StudioApp:
             self.server.gui.add_markdown(f"**FGO Studio** · task `{self.env.spec.name}`")
             tabs = self.server.gui.add_tab_group()
             self.simulation = SimulationPanel(self, tabs)
-            self.replay = ReplayPanel(self, tabs, dataset=dataset)
-            self.panels = [self.simulation, self.replay]
             self.worker.submit(self.simulation.reset, 0).result(timeout=60)
+            self.replay = ReplayPanel(self, tabs, dataset=dataset)  # opens `dataset` after that reset
+            self.panels = [self.simulation, self.replay]
         except BaseException:
             self.close()
             raise
