@@ -1,1 +1,7 @@
-"""viewers package of FGO Studio (see DESIGN.md)."""
+"""viewers package of FGO Studio (see DESIGN.md): the browser studio.
+
+``viewers.studio`` is the ``fgo-studio studio`` command; ``viewers.app.StudioApp`` owns the viser
+server, the task's MuJoCo scene (mjviser) and the panels in ``viewers.panels``; ``viewers.worker``
+is the one thread that touches the simulator. viewers may import fgo_studio, trainers and
+recorders; nothing imports viewers.
+"""
