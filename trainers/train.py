@@ -114,25 +114,10 @@ def _link_or_copy(src: Path, dst: Path) -> None:
 
 
 def make_ema(policy: nn.Module, cfg: Any) -> Any:
-    """:class:`fgo_studio.ema.PolicyEMA` of ``policy``.
-
-    Works around the policy's sampling lock (a ``threading.Lock``), which ``copy.deepcopy``
-    inside ``PolicyEMA`` cannot copy: the lock is set aside during the copy and the EMA copy
-    gets its own.
-    """
-    import threading
-
+    """:class:`fgo_studio.ema.PolicyEMA` of ``policy`` (its ``model`` holds the averaged weights)."""
     from fgo_studio.ema import PolicyEMA
 
-    lock = policy.__dict__.pop("_sample_lock", None)
-    try:
-        ema = PolicyEMA(policy, cfg)
-    finally:
-        if lock is not None:
-            policy.__dict__["_sample_lock"] = lock
-    if lock is not None and "_sample_lock" not in ema.model.__dict__:
-        ema.model.__dict__["_sample_lock"] = threading.Lock()
-    return ema
+    return PolicyEMA(policy, cfg)
 
 
 def _rng_state(gen: torch.Generator) -> dict[str, Any]:
