@@ -125,3 +125,23 @@ def test_bad_kind_and_unknown_id(tmp_path):
     with pytest.raises(JobError, match="already exists"):
         jm.submit("command", child(1), name="x")
     jm.wait("x", timeout=30)
+
+
+def test_event_reader_tails_and_holds_back_a_torn_line(tmp_path):
+    from trainers.run_folder import EventLog, EventReader
+
+    path = tmp_path / "events.jsonl"
+    reader = EventReader(path)
+    assert reader.read_new() == []  # no file yet
+    log = EventLog(path)
+    log.write("train", 1, loss=0.5)
+    with open(path, "a") as f:
+        f.write('{"event": "train", "step": 2, "lo')  # a write in progress
+    assert [e["step"] for e in reader.read_new()] == [1]
+    with open(path, "a") as f:
+        f.write('ss": 0.25}\nnot json\n')
+    log.write("val", 2, val_loss=0.3)
+    new = reader.read_new()
+    assert [(e["event"], e["step"]) for e in new] == [("train", 2), ("val", 2)] and new[0]["loss"] == 0.25
+    with pytest.raises(Exception, match="unknown event kind"):
+        log.write("nonsense", 0)
