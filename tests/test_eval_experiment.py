@@ -16,9 +16,9 @@ def test_smoothness_experiment_smoke(tmp_path):
     md = (tmp_path / "exp" / "results.md").read_text()
     assert "obs **lowdim**" in md and "| FGO |" in md
     saved = json.loads((tmp_path / "exp" / "results.json").read_text())
-    plain = saved["evaluations"]["plain"]
-    assert [c["policy"] for c in plain["checkpoints"]] == ["dp3", "fgo"]
-    seeds = [[e["seed"] for e in c["episodes"]] for c in plain["checkpoints"]]
-    assert seeds == [[0, 1], [0, 1]]  # the same seeds for every method
-    lp = saved["evaluations"]["lowpass"]["checkpoints"][0]["aggregate"]["atv"]["mean"]
-    assert lp < plain["checkpoints"][0]["aggregate"]["atv"]["mean"]  # post-hoc low-pass smooths DP3
+    ev = saved["evaluations"]
+    assert [ev[k]["checkpoints"][0]["policy"] for k in ("dp3", "fgo", "lowpass")] == ["dp3", "fgo", "dp3"]
+    seeds = [[e["seed"] for e in ev[k]["checkpoints"][0]["episodes"]] for k in ("dp3", "fgo", "lowpass")]
+    assert seeds == [[0, 1], [0, 1], [0, 1]]  # the same seeds for every method
+    lp = ev["lowpass"]["checkpoints"][0]["aggregate"]["atv"]["mean"]
+    assert lp < ev["dp3"]["checkpoints"][0]["aggregate"]["atv"]["mean"]  # post-hoc low-pass smooths DP3

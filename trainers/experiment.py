@@ -49,6 +49,9 @@ class SmoothnessArgs:
     processes) two threads were measured to be many times slower (oversubscription); None = torch's default."""
     max_steps: int | None = None
     """Cap on control steps per evaluation episode (default: the task's 200)."""
+    parallel: int = 2
+    """Processes for the two trainings and the three evaluations (each uses ``threads`` torch
+    threads); 2 keeps both cores of a 2-core CPU busy. 1 runs everything in this process."""
 
 
 def _phase(name: str, t0: float, timings: dict[str, float]) -> None:
@@ -56,12 +59,35 @@ def _phase(name: str, t0: float, timings: dict[str, float]) -> None:
     print(f"[smoothness] {name}: {timings[name] / 60:.1f} min")
 
 
+def _train_one(cfg) -> str:
+    """Train one policy (top level so a spawned process can run it); returns latest.pt."""
+    from trainers.train import train
+
+    return str(train(cfg).latest)
+
+
+def _eval_one(cfg) -> dict:
+    from trainers.evaluate import run_eval
+
+    return run_eval(cfg)
+
+
+def _map(fn, items: list, parallel: int) -> list:
+    """``[fn(x) for x in items]``, in up to ``parallel`` spawned processes."""
+    if parallel <= 1 or len(items) <= 1:
+        return [fn(x) for x in items]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=min(parallel, len(items)), mp_context=mp.get_context("spawn")) as pool:
+        return list(pool.map(fn, items))
+
+
 def run_smoothness(args: SmoothnessArgs) -> dict:
     """Run the whole experiment; returns the results dict also written to ``DIR/results.json``."""
     from fgo_studio.data.generate import generate_dataset
-    from trainers.evaluate import EvalConfig, format_table, results_rows, run_eval
+    from trainers.evaluate import EvalConfig, format_table, results_rows
     from trainers.run_folder import write_json_atomic
-    from trainers.train import train
     from trainers.train_config import TrainConfig
 
     root = Path(args.out)
@@ -73,31 +99,33 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
     gen = generate_dataset("lift", args.demos, noise=args.noise, seed=args.seed, out=data, obs_mode=args.obs, progress=True)
     _phase("generate", t0, timings)
 
-    ckpts = {}
-    for name in ("dp3", "fgo"):
-        t0 = time.perf_counter()
-        cfg = TrainConfig(dataset=str(data), out=str(root / "runs" / name), policy=name, preset=args.preset, obs=args.obs,
-                          steps=args.train_steps, batch_size=args.batch_size, seed=args.seed, device=args.device,
-                          threads=args.threads, resume=True, ckpt_every=max(1, args.train_steps // 4),
-                          val_every=max(1, args.train_steps // 10))
-        res = train(cfg)
-        ckpts[name] = str(res.latest)
-        _phase(f"train {name}", t0, timings)
+    t0 = time.perf_counter()
+    names = ("dp3", "fgo")
+    cfgs = [TrainConfig(dataset=str(data), out=str(root / "runs" / name), policy=name, preset=args.preset, obs=args.obs,
+                        steps=args.train_steps, batch_size=args.batch_size, seed=args.seed, device=args.device,
+                        threads=args.threads, resume=True, ckpt_every=max(1, args.train_steps // 4),
+                        val_every=max(1, args.train_steps // 10)) for name in names]
+    ckpts = dict(zip(names, _map(_train_one, cfgs, args.parallel)))
+    _phase("train dp3 + fgo", t0, timings)
 
-    evals = {}
     common = dict(episodes=args.episodes, seed=args.seed, device=args.device, threads=args.threads, max_steps=args.max_steps)
     t0 = time.perf_counter()
-    evals["plain"] = run_eval(EvalConfig(checkpoints=(ckpts["dp3"], ckpts["fgo"]), out=str(root / "eval" / "plain.json"), **common))
-    _phase("eval dp3 + fgo", t0, timings)
-    t0 = time.perf_counter()
-    evals["lowpass"] = run_eval(EvalConfig(checkpoints=(ckpts["dp3"],), baseline=f"lowpass{args.lowpass}",
-                                           out=str(root / "eval" / f"dp3_lowpass{args.lowpass}.json"), **common))
-    _phase("eval dp3 + low-pass", t0, timings)
+    # Every evaluation uses the same seeds seed..seed+episodes-1, so splitting them over processes
+    # keeps the comparison paired.
+    eval_cfgs = [
+        EvalConfig(checkpoints=(ckpts["dp3"],), out=str(root / "eval" / "dp3.json"), **common),
+        EvalConfig(checkpoints=(ckpts["fgo"],), out=str(root / "eval" / "fgo.json"), **common),
+        EvalConfig(checkpoints=(ckpts["dp3"],), baseline=f"lowpass{args.lowpass}",
+                   out=str(root / "eval" / f"dp3_lowpass{args.lowpass}.json"), **common),
+    ]
+    e_dp3, e_fgo, e_low = _map(_eval_one, eval_cfgs, args.parallel)
+    evals = {"dp3": e_dp3, "fgo": e_fgo, "lowpass": e_low}
+    _phase("eval dp3, fgo, dp3 + low-pass", t0, timings)
 
-    by = {c["policy"]: c for c in evals["plain"]["checkpoints"]}
-    rows = [results_rows({**evals["plain"], "checkpoints": [by["dp3"]]}, "DP3")[0],
-            results_rows(evals["lowpass"], f"DP3 + low-pass (f={args.lowpass})")[0],
-            results_rows({**evals["plain"], "checkpoints": [by["fgo"]]}, "FGO")[0]]
+    by = {"dp3": e_dp3["checkpoints"][0], "fgo": e_fgo["checkpoints"][0]}
+    rows = [results_rows(e_dp3, "DP3")[0],
+            results_rows(e_low, f"DP3 + low-pass (f={args.lowpass})")[0],
+            results_rows(e_fgo, "FGO")[0]]
     j_dp3 = by["dp3"]["aggregate"]["jerk_rms"]["mean"]
     j_fgo = by["fgo"]["aggregate"]["jerk_rms"]["mean"]
     jerk_change = 100.0 * (j_fgo - j_dp3) / j_dp3 if j_dp3 else float("nan")
