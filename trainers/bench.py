@@ -23,7 +23,7 @@ class BenchTrainArgs:
 
     preset: Literal["cpu-small", "paper"] = "cpu-small"
     batch_size: int = 64
-    steps: int = 20
+    steps: int = 60
     """Timed steps per policy (after warm-up)."""
     warmup: int = 3
     rounds: int = 4
