@@ -70,3 +70,15 @@ def test_bench_train_json_is_last_line():
     assert rec["bench"] == "train" and rec["dp3_samples_per_s"] > 0 and rec["fgo_samples_per_s"] > 0
     assert rec["fgo_dp3_step_ratio"] == rec["fgo_step_ms"] / rec["dp3_step_ms"]
     assert any("FGO/DP3 step-time ratio" in line for line in lines[:-1])  # the human table comes first
+
+
+def test_cancel_right_after_start_counts_as_cancelled(tmp_path):
+    """A SIGTERM that lands before the worker installed its handler is still a cancel, not a failure."""
+    jm = JobManager(tmp_path)
+    jm.submit("command", {"argv": [sys.executable, "-c", SLEEPER]}, name="early")
+    rec = jm.cancel("early")  # within milliseconds of the spawn: the worker is still importing
+    assert rec.cancel_requested is not None
+    rec = jm.wait("early", timeout=30)
+    assert rec.state == "cancelled", (rec.state, rec.error)
+    again = JobManager(tmp_path).get("early")  # rediscovered from job.json after a "restart"
+    assert again.state == "cancelled"

@@ -56,6 +56,8 @@ class JobRecord:
     returncode: int | None = None
     error: str | None = None
     run_dir: str = ""
+    cancel_requested: float | None = None
+    """When :meth:`JobManager.cancel` sent SIGTERM (so a worker killed by it counts as cancelled)."""
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> "JobRecord":
@@ -200,10 +202,16 @@ class JobManager:
             rec.returncode = proc.returncode if proc is not None else status.get("returncode")
             rec.ended = status.get("ended", time.time())
         elif not alive:
-            rec.state = "failed"
             rc = proc.returncode if proc is not None else None
             rec.returncode = rc
-            rec.error = rec.error or f"worker process {rec.pid} died without a final status (exit code {rc})"
+            if rec.cancel_requested is not None and rc in (None, -signal.SIGTERM):
+                # SIGTERM arrived before the worker had installed its handler: the user's cancel
+                # took effect, there was just nothing to checkpoint yet.
+                rec.state = "cancelled"
+                rec.error = rec.error or "cancelled before the worker had started its work"
+            else:
+                rec.state = "failed"
+                rec.error = rec.error or f"worker process {rec.pid} died without a final status (exit code {rc})"
             rec.ended = time.time()
         else:
             return rec
@@ -243,6 +251,8 @@ class JobManager:
             rec.state, rec.ended = "cancelled", time.time()
             self._save(rec)
         elif rec.state == "running" and rec.pid:
+            rec.cancel_requested = time.time()
+            self._save(rec)
             try:
                 os.kill(rec.pid, signal.SIGTERM)
             except ProcessLookupError:
