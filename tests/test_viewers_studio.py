@@ -262,6 +262,8 @@ def test_replay_moves_the_scene(app, page, tiny_dataset):
     arm0 = app.scene_position(ARM_BODY)
     assert replay.last_error is None
 
+    # A user clicks Play once the page shows it enabled (a bad dataset opened before disables it).
+    wait_until(lambda: page.get_by_role("button", name="Play", exact=True).is_enabled(), what="Play to be enabled in the page")
     press(page, "Play")
     wait_until(lambda: replay.frame == len(states) - 1 and not replay.playing, timeout=30, what="the replay to reach the last frame")
     np.testing.assert_array_equal(on_worker(app, app.env.get_state), states[-1])

@@ -37,6 +37,7 @@ class Worker:
         self.on_error = on_error
         self._jobs: queue.SimpleQueue[tuple[Callable[[], Any], Future, str] | None] = queue.SimpleQueue()
         self._tickers: dict[str, Ticker] = {}
+        self._ticking = threading.Lock()  # held while a tick runs
         self._lock = threading.Lock()
         self._stopped = threading.Event()
         self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
@@ -53,13 +54,20 @@ class Worker:
         return fut
 
     def set_ticker(self, key: str, fn: Ticker | None) -> None:
-        """Start (``fn``) or stop (``None``) the ticker named ``key``."""
+        """Start (``fn``) or stop (``None``) the ticker named ``key``.
+
+        Stopping from another thread waits for a tick already running to end, so once this returns
+        no tick of ``key`` runs any more (a paused rollout does not take one more step).
+        """
         with self._lock:
             if fn is None:
                 self._tickers.pop(key, None)
             else:
                 self._tickers[key] = fn
         self._jobs.put(None)  # wake the loop so it re-plans its wait
+        if fn is None and not self.on_thread():
+            with self._ticking:
+                pass
 
     def is_ticking(self, key: str) -> bool:
         with self._lock:
@@ -123,11 +131,15 @@ class Worker:
             with self._lock:
                 tickers = list(self._tickers.items())
             for key, tick in tickers:
-                try:
-                    keep = tick()
-                except Exception as e:  # noqa: BLE001
-                    keep = False
-                    self._report(f"ticker {key!r}", e)
+                with self._ticking:
+                    with self._lock:
+                        if self._tickers.get(key) is not tick:
+                            continue  # stopped since the snapshot
+                    try:
+                        keep = tick()
+                    except Exception as e:  # noqa: BLE001
+                        keep = False
+                        self._report(f"ticker {key!r}", e)
                 if not keep:
                     with self._lock:
                         if self._tickers.get(key) is tick:
