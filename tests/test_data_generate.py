@@ -54,7 +54,9 @@ def test_resume_gives_the_same_data_as_one_run(tmp_path):
 
 def test_sigkill_during_generate_then_resume(tmp_path):
     out = str(tmp_path / "killed.zarr")
-    cmd = [sys.executable, "-m", "fgo_studio.cli", "generate", "--task", "lift", "--episodes", "3", "--obs", "none",
+    # 6 episodes of about 0.5-1.3 s each: after the first commits, the rest take far longer than the
+    # longest random delay below, so the kill always lands mid-run, even on an idle machine.
+    cmd = [sys.executable, "-m", "fgo_studio.cli", "generate", "--task", "lift", "--episodes", "6", "--obs", "none",
            "--seed", "7", "--out", out, "--no-progress"]
     proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     # Wait until the first episode is committed, then kill at a random moment of the next ones.
@@ -63,14 +65,14 @@ def test_sigkill_during_generate_then_resume(tmp_path):
         if os.path.exists(os.path.join(out, ".zattrs")) and zarr.open(out, "r").attrs.get("n_episodes", 0) >= 1:
             break
         time.sleep(0.05)
-    delay = random.Random().uniform(0.0, 1.5)
+    delay = random.Random().uniform(0.0, 1.0)
     time.sleep(delay)
     assert proc.poll() is None, "generate finished before it could be killed"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     killed = ReplayStore.open(out)
     n = killed.n_episodes
-    assert 1 <= n < 3, f"killed after {delay:.2f} s with {n} episodes"
+    assert 1 <= n < 6, f"killed after {delay:.2f} s with {n} episodes"
     prefix = [killed.get_episode(i) for i in range(n)]
     for ep in prefix:
         T = len(ep["action"])
@@ -78,12 +80,12 @@ def test_sigkill_during_generate_then_resume(tmp_path):
     # Resume with the same command: it completes, and the finished episodes are untouched.
     done = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert "3 episodes" in done.stdout
+    assert "6 episodes" in done.stdout
     s = ReplayStore.open(out)
-    assert s.n_episodes == 3
+    assert s.n_episodes == 6
     for i, ep in enumerate(prefix):
         for k, v in ep.items():
             np.testing.assert_array_equal(s.get_episode(i)[k], v)
     root = zarr.open(out, "r")
     assert all(root["data"][k].shape[0] == root["meta"]["episode_ends"][-1] for k in root["data"])
-    assert len(s.attrs["generation"]["episode_seeds"]) == 3
+    assert len(s.attrs["generation"]["episode_seeds"]) == 6
