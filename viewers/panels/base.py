@@ -77,3 +77,32 @@ class Panel:
 
     def set_status(self, markdown: str) -> None:  # pragma: no cover - overridden
         pass
+
+
+class PlayingPanel(Panel):
+    """A panel that plays something at the control rate through a worker ticker named :attr:`ticker`.
+
+    Subclasses set :attr:`ticker`, create ``self.play_button`` in :meth:`build` and define
+    ``_tick() -> bool`` (False stops playing).
+    """
+
+    ticker = "panel"
+
+    @property
+    def playing(self) -> bool:
+        return self.app.worker.is_ticking(self.ticker)
+
+    def _start_playing(self) -> None:
+        self._set_play_label("Pause")
+        self.app.worker.set_ticker(self.ticker, self._tick)
+
+    def stop(self) -> None:
+        self.app.worker.set_ticker(self.ticker, None)
+        self._set_play_label("Play")
+
+    def pause(self) -> None:
+        self.stop()
+
+    def _set_play_label(self, label: str) -> None:
+        if self.play_button.label != label:
+            self.play_button.label = label

@@ -12,12 +12,12 @@ import os
 import numpy as np
 
 from fgo_studio.errors import DatasetError
-from viewers.panels.base import Panel, md_escape
+from viewers.panels.base import PlayingPanel, md_escape
 
 TICKER = "replay"
 
 
-class ReplayPanel(Panel):
+class ReplayPanel(PlayingPanel):
     """Dataset path, episode number, frame slider and Play/Pause.
 
     Attributes (written on the worker thread):
@@ -26,6 +26,8 @@ class ReplayPanel(Panel):
         states: ``(T, S)`` float64 states of the loaded episode.
         frame: index of the frame shown.
     """
+
+    ticker = TICKER
 
     title = "Replay"
 
@@ -148,10 +150,6 @@ class ReplayPanel(Panel):
         return True
 
     # --- control (any thread) --------------------------------------------------------------------
-    @property
-    def playing(self) -> bool:
-        return self.app.worker.is_ticking(TICKER)
-
     def play(self) -> None:
         """Play from the current frame (from the start when at the last frame)."""
         if self.store is None:
@@ -159,14 +157,7 @@ class ReplayPanel(Panel):
         self.app.activate(self)
         if self.frame >= len(self.states) - 1:
             self.submit(self.show_frame, 0)
-        self._set_play_label("Pause")
-        self.app.worker.set_ticker(TICKER, self._tick)
-
-    def stop(self) -> None:
-        self.app.worker.set_ticker(TICKER, None)
-        self._set_play_label("Play")
-
-    pause = stop
+        self._start_playing()
 
     def close(self) -> None:
         self.stop()
@@ -176,10 +167,6 @@ class ReplayPanel(Panel):
         if self.store is not None:
             self.store.close()
             self.store = None
-
-    def _set_play_label(self, label: str) -> None:
-        if self.play_button.label != label:
-            self.play_button.label = label
 
     def _set_enabled(self, on: bool) -> None:
         with self.server.atomic():

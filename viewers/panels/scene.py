@@ -10,12 +10,12 @@ from __future__ import annotations
 import numpy as np
 
 from fgo_studio.errors import ConfigError
-from viewers.panels.base import Panel, md_escape
+from viewers.panels.base import PlayingPanel, md_escape
 
 TICKER = "simulation"
 
 
-class SimulationPanel(Panel):
+class SimulationPanel(PlayingPanel):
     """Reset (seed), Play/Pause and Step of a scripted-expert rollout, with step count and success.
 
     Attributes (written on the worker thread, read anywhere):
@@ -24,6 +24,8 @@ class SimulationPanel(Panel):
         success_steps: consecutive steps with success.
         seed: seed of the last reset.
     """
+
+    ticker = TICKER
 
     title = "Simulation"
 
@@ -100,28 +102,13 @@ class SimulationPanel(Panel):
         return True
 
     # --- control (any thread) --------------------------------------------------------------------
-    @property
-    def playing(self) -> bool:
-        return self.app.worker.is_ticking(TICKER)
-
     def play(self) -> None:
         """Start (or continue) the rollout; a finished episode is reset first."""
         self.app.activate(self)
         spec = self.app.env.spec
         if self.t >= spec.episode_length or self.success_steps >= spec.success_hold:
             self.submit(self.reset, int(self.seed_input.value))
-        self._set_play_label("Pause")
-        self.app.worker.set_ticker(TICKER, self._tick)
-
-    def stop(self) -> None:
-        self.app.worker.set_ticker(TICKER, None)
-        self._set_play_label("Play")
-
-    pause = stop
-
-    def _set_play_label(self, label: str) -> None:
-        if self.play_button.label != label:
-            self.play_button.label = label
+        self._start_playing()
 
     def refresh(self) -> None:
         """Redraw the status line from the current counters."""
