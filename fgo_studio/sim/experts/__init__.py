@@ -1,0 +1,58 @@
+"""Scripted experts: waypoint state machines that command 10-D absolute actions.
+
+Each expert is a list of phases. A phase has a goal pose (recomputed from the live object
+poses every step), a gripper command and an exit test. The commanded target ("carrot") moves
+toward the goal at most ``max_speed`` [m/s] and ``max_rot_speed`` [rad/s], so the actions are
+smooth; a phase ends when the real end effector is within ``tol`` of the goal (or after the
+phase's wait for gripper phases). Object poses come from the simulator (privileged state), as
+for any scripted demonstrator.
+
+Usage::
+
+    expert = make_expert("lift")
+    expert.reset(env, rng)
+    while not expert.done:
+        env.step(expert.act(env))
+"""
+
+from __future__ import annotations
+
+from fgo_studio.errors import ConfigError
+from fgo_studio.sim.experts.base import Phase, ScriptedExpert
+from fgo_studio.sim.experts.can import CanExpert
+from fgo_studio.sim.experts.lift import LiftExpert
+from fgo_studio.sim.experts.square import SquareExpert
+from fgo_studio.sim.experts.stack import StackExpert
+
+EXPERTS: dict[str, type[ScriptedExpert]] = {
+    "lift": LiftExpert,
+    "stack": StackExpert,
+    "can": CanExpert,
+}
+"""Experts that reach >= 95 % success with noise off (``tests/test_sim_env.py``, slow)."""
+
+EXPERIMENTAL_EXPERTS: dict[str, type[ScriptedExpert]] = {"square": SquareExpert}  # noqa: E501
+"""Not reliable yet: SquareExpert placed the nut in 1 of 6 clean trials (the nut, held by its
+handle, tilts and jams on the peg's top). ``make_expert("square", experimental=True)`` builds it."""
+
+
+def make_expert(task: str, experimental: bool = False, **kwargs) -> ScriptedExpert:
+    """The scripted expert of ``task``; raises ``ConfigError`` listing the tasks that have one."""
+    table = {**EXPERTS, **EXPERIMENTAL_EXPERTS} if experimental else EXPERTS
+    if task not in table:
+        hint = f" ({sorted(EXPERIMENTAL_EXPERTS)} with experimental=True)" if EXPERIMENTAL_EXPERTS else ""
+        raise ConfigError(f"no scripted expert for task {task!r}; available: {sorted(EXPERTS)}{hint}")
+    return table[task](**kwargs)
+
+
+__all__ = [
+    "EXPERIMENTAL_EXPERTS",
+    "EXPERTS",
+    "CanExpert",
+    "LiftExpert",
+    "Phase",
+    "ScriptedExpert",
+    "SquareExpert",
+    "StackExpert",
+    "make_expert",
+]

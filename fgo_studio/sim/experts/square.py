@@ -1,0 +1,90 @@
+"""Scripted expert for NutAssemblySquare."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from fgo_studio.sim.experts.base import Phase, ScriptedExpert, body_pos, body_R, wrap_angle, yaw_of
+
+
+LOWER_NUT_Z = 0.975
+"""Nut height [m] at which the Square expert lets go (the peg's top is at 0.95 m)."""
+CARRY_NUT_Z = 1.06
+"""Nut height [m] while carrying: a nut held by its handle tilts and sags up to ~5 cm."""
+
+
+class SquareExpert(ScriptedExpert):
+    """NutAssemblySquare: grasp the nut's handle, turn the nut square to the peg, lower it over
+    the peg (closed loop on the nut's measured position), release."""
+
+    task = "square"
+
+    def reset(self, env, rng=None) -> None:
+        raw = env.raw
+        nut = raw.nuts[raw.nut_to_id["square"]]
+        self.body = nut.root_body
+        sim = raw.sim
+        self.handle_site = sim.model.site_name2id(nut.important_sites["handle"])
+        self.peg = np.array(sim.data.body_xpos[raw.peg1_body_id])
+        super().reset(env, rng)
+
+    def phases(self) -> list[Phase]:
+        def handle(env):
+            return np.array(env.raw.sim.data.site_xpos[self.handle_site])
+
+        def grasp_R(env):
+            # grip site x axis along the nut's x axis (mod π): measured to lift the nut reliably,
+            # while closing across the handle (nut y) lost the nut in 2 of 4 trials
+            return self.remember("R", lambda: self.top_down_R(yaw_of(body_R(env, self.body)), np.pi))
+
+        def place_R(env):
+            def turn():
+                nut_yaw = yaw_of(body_R(env, self.body))
+                return Rotation.from_euler("z", -wrap_angle(nut_yaw, np.pi / 2)).as_matrix() @ env.eef_pose()[1]
+
+            return self.remember("place_R", turn)
+
+        def above(s, env):
+            return handle(env) + [0, 0, 0.08], grasp_R(env)
+
+        def at(s, env):
+            return s.remember("grasp", lambda: handle(env) + [0, 0, 0.006]), grasp_R(env)
+
+        def lift(s, env):
+            g = s.remember("grasp", lambda: handle(env))
+            return np.array([g[0], g[1], CARRY_NUT_Z + 0.02]), grasp_R(env)
+
+        def turn(s, env):
+            return s.remember("turn_pos", lambda: env.eef_pose()[0]), place_R(env)
+
+        def nut_over_peg(s, env):
+            err = body_pos(env, self.body)[:2] - self.peg[:2]
+            yaw = wrap_angle(yaw_of(body_R(env, self.body)), np.pi / 2)
+            tilt = np.degrees(np.arccos(np.clip(body_R(env, self.body)[2, 2], -1.0, 1.0)))
+            return bool(np.linalg.norm(err) < 0.003 and abs(yaw) < np.radians(4) and tilt < 3.0)
+
+        def over(s, env):
+            return s.carry_goal(env, self.body, [self.peg[0], self.peg[1], CARRY_NUT_Z], place_R(env)), place_R(env)
+
+        def lower(s, env):
+            return s.carry_goal(env, self.body, [self.peg[0], self.peg[1], LOWER_NUT_Z], place_R(env)), place_R(env)
+
+        def release(s, env):
+            return s.remember("release", lambda: env.eef_pose()[0]), place_R(env)
+
+        def retreat(s, env):
+            return s.remember("release", lambda: env.eef_pose()[0]) + [0, 0, 0.12], place_R(env)
+
+        return [
+            Phase("approach", above, -1.0, tol=0.012),
+            Phase("descend", at, -1.0, tol=0.01),
+            Phase("grasp", at, 1.0, tol=0.02, wait=6),
+            Phase("lift", lift, 1.0, tol=0.02),
+            Phase("turn", turn, 1.0, tol=0.02, wait=3),
+            Phase("over", over, 1.0, tol=0.03, wait=2, max_steps=200, done=nut_over_peg, speed=0.12),
+            Phase("lower", lower, 1.0, tol=0.03, wait=2, max_steps=120, done=nut_over_peg, speed=0.05),
+            Phase("release", release, -1.0, tol=0.05, wait=6),
+            Phase("retreat", retreat, -1.0, tol=0.02),
+            Phase("hold", retreat, -1.0, tol=1.0, wait=1000, max_steps=1000),
+        ]
