@@ -91,14 +91,19 @@ class Controller:
 
 
 class ChunkController(Controller):
-    """Executes ``n_action_steps`` of each predicted chunk (receding horizon)."""
+    """Executes ``n_action_steps`` of each predicted chunk (receding horizon).
+
+    ``last_chunk`` holds the full ``(N, Da)`` chunk of the last :meth:`plan` (the rollout recorder reads it).
+    """
 
     def __init__(self, policy: PolicyLike) -> None:
         self.policy = policy
+        self.last_chunk: np.ndarray | None = None
 
     @torch.no_grad()
     def plan(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> np.ndarray:
         out = self.policy.predict_action(obs, generator=generator)
+        self.last_chunk = out.action_pred[0].detach().cpu().numpy().astype(np.float64)
         return out.action[0].detach().cpu().numpy().astype(np.float64)
 
 
@@ -123,12 +128,14 @@ class TemporalEnsemble(Controller):
 
     def reset(self) -> None:
         self._t = 0
+        self.last_chunk: np.ndarray | None = None
         self._chunks: list[tuple[int, np.ndarray]] = []  # (time planned, (span, Da))
 
     @torch.no_grad()
     def plan(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> np.ndarray:
         out = self.policy.predict_action(obs, generator=generator)
-        chunk = out.action_pred[0, self.start : self.start + self.span].detach().cpu().numpy().astype(np.float64)
+        self.last_chunk = out.action_pred[0].detach().cpu().numpy().astype(np.float64)  # (N, Da), for the recorder
+        chunk = self.last_chunk[self.start : self.start + self.span]
         self._chunks.append((self._t, chunk))
         self._chunks = [(t0, c) for t0, c in self._chunks if self._t - t0 < self.span]
         preds = np.stack([c[self._t - t0] for t0, c in self._chunks])  # oldest first

@@ -15,6 +15,11 @@ first 32 executed commands), ``jerk_rms`` (rad/s³, from the joint positions at 
 0..31, Δt = 1/20 s) and ``latency_ms`` (mean inference time per controller call). Aggregates
 are mean ± std over episodes. Results go to a JSON file (written atomically) and, as an
 ``eval`` event, into the ``events.jsonl`` of each checkpoint's run folder.
+
+An evaluation run with a ``run_dir`` (an eval job's folder) also stores every episode for
+playback: ``RUN/rollouts/<checkpoint index:02d>/seed_<seed:05d>.npz`` holding
+:data:`ROLLOUT_KEYS`; the episode's entry in the results names that file, relative to ``RUN``
+(``"rollout"``). Read one back with :func:`load_rollout`.
 """
 
 from __future__ import annotations
@@ -33,6 +38,50 @@ from fgo_studio.config import is_point_cloud_key
 from fgo_studio.errors import ConfigError, ObservationError
 from fgo_studio.metrics import APPROACH_STEPS, CONTROL_DT, atv, format_mean_std, jerk_rms, mean_std
 from trainers.run_folder import EventLog, read_json, write_json_atomic
+
+
+ROLLOUT_KEYS = {
+    "states": "(T+1, S) float64 MuJoCo states (env.get_state()), before each action and after the last",
+    "actions": "(T, Da) float32 executed actions, action units",
+    "eef_pos": "(T+1, 3) float32 end-effector (grip_site) world position [m] at each state",
+    "joint_pos": "(T+1, 7) float64 robot joint positions [rad] at each state",
+    "chunks": "(P, N, Da) float32 the full chunk predicted at each plan (filtered for low-pass baselines)",
+    "chunk_steps": "(P,) int64 control step at which each chunk was planned",
+    "chunk_offset": "() int64 index in a chunk of the first executed action (n_obs_steps - 1)",
+}
+"""Arrays of one stored rollout (see the module docstring); chunk ``p`` entry ``j`` is the plan for
+control step ``chunk_steps[p] + j - chunk_offset``."""
+
+
+def save_rollout(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> None:
+    """Write one rollout's arrays to ``path`` (.npz) atomically (temporary file, fsync, rename)."""
+    import tempfile
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_rollout(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Read a rollout written by an evaluation run; raises :class:`ConfigError` naming a bad file."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            out = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"cannot read rollout file {os.fspath(path)!r}: {e}") from e
+    missing = sorted(set(ROLLOUT_KEYS) - set(out))
+    if missing:
+        raise ConfigError(f"rollout file {os.fspath(path)!r} lacks keys {missing}; found {sorted(out)}")
+    return out
 
 
 @dataclass(frozen=True)
@@ -83,8 +132,12 @@ def run_config_of(checkpoint: str | os.PathLike) -> dict[str, Any]:
     return {}
 
 
-def rollout(env: Any, controller: Any, obs_keys: list[str], n_obs_steps: int, seed: int, max_steps: int, device: Any = "cpu") -> dict[str, Any]:
-    """One seeded episode; returns its metrics (see the module docstring)."""
+def rollout(env: Any, controller: Any, obs_keys: list[str], n_obs_steps: int, seed: int, max_steps: int, device: Any = "cpu",
+            record: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One seeded episode; returns its metrics (see the module docstring).
+
+    With ``record`` (an empty dict), the episode's arrays are put into it (see :data:`ROLLOUT_KEYS`).
+    """
     import torch
 
     obs = env.reset(seed=seed)
@@ -98,21 +151,34 @@ def rollout(env: Any, controller: Any, obs_keys: list[str], n_obs_steps: int, se
     joints = [env.joint_positions()]
     latencies: list[float] = []
     success, t = False, 0
+    rec_on = record is not None
+    states, eef, chunks, chunk_steps = ([env.get_state()], [env.eef_pose()[0]], [], []) if rec_on else ([], [], [], [])
     while t < max_steps and not success:
         o = {k: torch.from_numpy(np.stack([h[k] for h in hist]).astype(np.float32))[None].to(device) for k in obs_keys}
         t0 = time.perf_counter()
         acts = controller.plan(o, generator=gen)
         latencies.append((time.perf_counter() - t0) * 1e3)
+        if rec_on:
+            chunk = getattr(controller, "last_chunk", None)
+            chunks.append(np.asarray(chunk if chunk is not None else acts, dtype=np.float32))
+            chunk_steps.append(t)
         for a in acts:
             obs, info = env.step(a)
             t += 1
             hist.append(obs)
             actions.append(np.asarray(a, dtype=np.float64))
             joints.append(env.joint_positions())
+            if rec_on:
+                states.append(env.get_state())
+                eef.append(env.eef_pose()[0])
             if info["success"]:
                 success = True
             if success or t >= max_steps:
                 break
+    if rec_on:
+        record.update(states=np.stack(states).astype(np.float64), actions=np.stack(actions).astype(np.float32),
+                      eef_pos=np.stack(eef).astype(np.float32), chunks=np.stack(chunks), chunk_steps=np.asarray(chunk_steps, np.int64),
+                      joint_pos=np.stack(joints).astype(np.float64))
     return {
         "seed": int(seed),
         "success": bool(success),
@@ -136,8 +202,13 @@ def aggregate(episodes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
 
 
 def evaluate_policy(policy: Any, env: Any, seeds: list[int], baseline: str = "none", max_steps: int | None = None,
-                    progress: Any = None, cancel: Any = None) -> list[dict[str, Any]]:
-    """Roll out ``policy`` (wrapped by ``baseline``) once per seed; returns per-episode metrics."""
+                    progress: Any = None, cancel: Any = None, rollout_dir: str | os.PathLike | None = None,
+                    rollout_rel: str = "") -> list[dict[str, Any]]:
+    """Roll out ``policy`` (wrapped by ``baseline``) once per seed; returns per-episode metrics.
+
+    With ``rollout_dir``, each episode's arrays go to ``rollout_dir/seed_<seed:05d>.npz`` and its
+    entry gets ``"rollout": rollout_rel + that file name``.
+    """
     from trainers.baselines import make_controller, policy_config
 
     cfg = policy_config(policy)
@@ -147,7 +218,12 @@ def evaluate_policy(policy: Any, env: Any, seeds: list[int], baseline: str = "no
     for s in seeds:
         if cancel is not None and cancel.cancelled:
             break
-        out.append(rollout(env, controller, list(cfg.obs_shape_dict), cfg.n_obs_steps, s, steps, device=policy.device))
+        record: dict[str, Any] | None = {} if rollout_dir is not None else None
+        out.append(rollout(env, controller, list(cfg.obs_shape_dict), cfg.n_obs_steps, s, steps, device=policy.device, record=record))
+        if record is not None:
+            name = f"seed_{int(s):05d}.npz"
+            save_rollout(Path(rollout_dir) / name, {**record, "chunk_offset": np.int64(cfg.n_obs_steps - 1)})
+            out[-1]["rollout"] = f"{rollout_rel}{name}"
         if progress is not None:
             progress(out[-1])
     return out
@@ -185,7 +261,9 @@ def run_eval(cfg: EvalConfig, cancel: Any = None, run_dir: str | os.PathLike | N
         bar = tqdm(total=total, desc="eval", disable=not progress or None, dynamic_ncols=True)
         done = [0]
 
-        for path, ck in zip(cfg.checkpoints, loaded):
+        for ci, (path, ck) in enumerate(zip(cfg.checkpoints, loaded)):
+            rel = f"rollouts/{ci:02d}/"
+            rdir = Path(run_dir) / rel if run_dir else None
             def tick(ep: dict[str, Any], path: str = path) -> None:
                 done[0] += 1
                 bar.update(1)
@@ -193,7 +271,8 @@ def run_eval(cfg: EvalConfig, cancel: Any = None, run_dir: str | os.PathLike | N
                     log.write("eval", done[0], checkpoint=str(path), progress=done[0] / total, episode=ep)
 
             with torch.no_grad():  # a context, not set_grad_enabled: must not leak into the caller
-                eps = evaluate_policy(ck.policy, env, seeds, cfg.baseline, cfg.max_steps, progress=tick, cancel=cancel)
+                eps = evaluate_policy(ck.policy, env, seeds, cfg.baseline, cfg.max_steps, progress=tick, cancel=cancel,
+                                      rollout_dir=rdir, rollout_rel=rel)
             agg = aggregate(eps)
             entry = {"checkpoint": str(path), "policy": ck.config.policy, "step": ck.extra.get("step"),
                      "uses_ema": ck.uses_ema, "aggregate": agg, "episodes": eps}
