@@ -7,11 +7,8 @@ line (exit code 2).
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 from dataclasses import dataclass
-from typing import Literal
-
 import tyro
 
 from trainers.train_config import TrainConfig
@@ -32,34 +29,11 @@ def train_main(argv: list[str], prog: str) -> int:
     return 0
 
 
-@dataclass(frozen=True)
-class EvalArgs:
-    """Evaluate checkpoints on the simulation task with seeded rollouts (same seeds for all)."""
-
-    checkpoints: tyro.conf.Positional[tuple[str, ...]]
-    """Checkpoint files (.pt) to evaluate."""
-    episodes: int = 50
-    seed: int = 0
-    """Episode i uses seed + i, for every checkpoint."""
-    baseline: Literal["none", "lowpass4", "lowpass8", "ensemble"] = "none"
-    out: str = "results.json"
-    task: str | None = None
-    """Simulation task; default: the task recorded in the checkpoint's run config, else 'lift'."""
-    obs: Literal["auto", "lowdim", "pointcloud"] = "auto"
-    """auto: point clouds iff the policy uses point_cloud_* keys."""
-    device: Literal["auto", "cpu", "cuda"] = "cpu"
-    max_steps: int | None = None
-    """Cap on control steps per episode (default: the task's episode length)."""
-    threads: int | None = None
-    """torch CPU threads (None = torch's default; 1 is often faster on a busy CPU)."""
-
-
 def eval_main(argv: list[str], prog: str) -> int:
     """``fgo-studio eval CKPT [CKPT ...]``: success, ATV, JerkRMS and latency per checkpoint."""
-    args = tyro.cli(EvalArgs, args=argv, prog=prog)
     from trainers.evaluate import EvalConfig, print_results_table, run_eval
 
-    cfg = EvalConfig(**dataclasses.asdict(args))
+    cfg = tyro.cli(EvalConfig, args=argv, prog=prog)
     results = run_eval(cfg)
     print_results_table(results)
     print(f"wrote {cfg.out}")

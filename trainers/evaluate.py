@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+import tyro
 
 from fgo_studio.config import is_point_cloud_key
 from fgo_studio.errors import ConfigError, ObservationError
@@ -86,17 +87,22 @@ def load_rollout(path: str | os.PathLike) -> dict[str, np.ndarray]:
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """What to evaluate and how."""
+    """Evaluate checkpoints on the simulation task with seeded rollouts (same seeds for all)."""
 
-    checkpoints: tuple[str, ...] = ()
+    checkpoints: tyro.conf.Positional[tuple[str, ...]] = ()
+    """Checkpoint files (.pt) to evaluate."""
     episodes: int = 50
     seed: int = 0
+    """Episode i uses seed + i, for every checkpoint."""
     baseline: Literal["none", "lowpass4", "lowpass8", "ensemble"] = "none"
     out: str = "results.json"
     task: str | None = None
+    """Simulation task; default: the task recorded in the checkpoint's run config, else 'lift'."""
     obs: Literal["auto", "lowdim", "pointcloud"] = "auto"
+    """auto: point clouds iff the policy uses point_cloud_* keys."""
     device: Literal["auto", "cpu", "cuda"] = "cpu"
     max_steps: int | None = None
+    """Cap on control steps per episode (default: the task's episode length)."""
     threads: int | None = None
     """torch CPU threads (None = torch's default)."""
 

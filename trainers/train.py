@@ -10,6 +10,10 @@ Resume restores the weights, the EMA, the optimiser, the LR schedule, the RNG st
 step; the data order is a function of ``(seed, epoch)`` (:mod:`trainers.data_order`), so an
 interrupted run that resumes ends where an uninterrupted one would.
 
+:func:`train` is the entry point; it builds a :class:`Trainer`, whose methods name the parts of a
+run: ``setup`` (data, policy, optimiser, resume, ``config.json``), ``step``, ``validate``,
+``checkpoint``, ``evaluate`` (in-training rollouts) and ``fit`` (the loop and the final status).
+
 Cancellation: pass a :class:`trainers.cancel.CancelToken`. When it is set (SIGTERM in a job),
 the current step finishes, a checkpoint is written, and :func:`train` returns with status
 ``"cancelled"``. Under ``torchrun`` the flag is shared by all ranks; rank 0 writes checkpoints
@@ -134,6 +138,304 @@ def _set_rng_state(st: dict[str, Any], gen: torch.Generator) -> None:
         torch.cuda.set_rng_state_all([s.cpu() for s in st["cuda"]])
 
 
+class Trainer:
+    """One training run: :meth:`setup`, then :meth:`step` per batch, :meth:`validate`,
+    :meth:`checkpoint` and :meth:`evaluate` at their intervals; :meth:`fit` runs the loop.
+
+    ``train()`` builds one, so the run folder it writes is the contract (docs/interfaces.md);
+    the class only names the pieces. Every attribute is set in :meth:`setup`, before any other
+    method reads it.
+
+    Args:
+        cfg: the training configuration.
+        info: this process's place in a ``torchrun`` job (:func:`trainers.distributed.setup`).
+        cancel: cooperative cancel flag (checked after every step).
+        progress: show a tqdm bar on rank 0.
+    """
+
+    def __init__(self, cfg: TrainConfig, info: DistInfo, cancel: CancelToken | None = None, progress: bool = True) -> None:
+        self.cfg = cfg
+        self.info = info
+        self.dev = info.device
+        self.cancel = cancel or CancelToken()
+        self.progress = progress
+        self.run = RunFolder(cfg.out)
+        self.log: EventLog | None = None
+        self.step_n = 0
+        self.best_val = math.inf
+        self.last_saved = -1
+        self._env: Any = None
+        self._bar: Any = None
+
+    # ------------------------------------------------------------------ setup
+    def setup(self) -> "Trainer":
+        """Open the data, build the policy, EMA, optimiser and LR schedule, resume, write config.json."""
+        self._check_run_folder()
+        self._setup_data()
+        self._setup_model()
+        if self.cfg.resume and self.run.latest.exists():
+            self._resume()
+        self.model: nn.Module = _LossModule(self.policy)
+        if self.info.distributed:
+            from torch.nn.parallel import DistributedDataParallel as DDP
+
+            self.model = DDP(self.model, device_ids=[self.dev.index] if self.dev.type == "cuda" else None)
+        if self.info.is_main:
+            self._write_config()
+        return self
+
+    def _check_run_folder(self) -> None:
+        if self.run.latest.exists() and not self.cfg.resume:
+            raise ConfigError(
+                f"run folder {self.run.root} already has checkpoints; pass --resume to continue it or choose another --out"
+            )
+
+    def _setup_data(self) -> None:
+        """Dataset, train/val windows, statistics and batch order (checked before the run folder is created)."""
+        from fgo_studio.data.store import ReplayStore
+        from fgo_studio.data.windows import WindowDataset, compute_stats, split_episodes
+
+        cfg = self.cfg
+        if not cfg.dataset:
+            raise ConfigError("no dataset given; pass --dataset PATH (made by 'fgo-studio generate')")
+        store = ReplayStore.open(cfg.dataset, mode="r")
+        if store.n_episodes < 1:
+            raise DatasetError(f"dataset {cfg.dataset!r} has no episodes")
+        self.store = store
+        self.keys = select_obs_keys(store.keys(), cfg)
+        self.train_eps, self.val_eps = split_episodes(store.n_episodes, cfg.val_ratio, cfg.seed)
+        window_args = dict(horizon=cfg.horizon, n_obs_steps=cfg.n_obs_steps, n_action_steps=cfg.n_action_steps)
+        self.ds = WindowDataset(store, self.keys, episodes=self.train_eps, **window_args)
+        self.val_ds = WindowDataset(store, self.keys, episodes=self.val_eps, **window_args) if self.val_eps else None
+        self.stats = compute_stats(store, ["action", *self.keys], episodes=self.train_eps)
+        self.obs_shapes = {k: tuple(store.key_info(k)[0]) for k in self.keys}
+        self.action_dim = int(store.key_info("action")[0][0])
+        self.order = BatchOrder(len(self.ds), cfg.batch_size, cfg.seed, self.info.world_size, self.info.rank)
+        if self.info.is_main:
+            self.run.make()
+            self.log = EventLog(self.run.events)
+
+    def _setup_model(self) -> None:
+        """Policy (seeded), EMA, AdamW, cosine LR schedule with warm-up, and the noise generator."""
+        from diffusers.optimization import get_scheduler
+
+        from fgo_studio.policies import make_policy
+
+        cfg = self.cfg
+        self.pcfg = build_policy_config(cfg, self.obs_shapes, self.action_dim)
+        torch.manual_seed(cfg.seed)
+        self.policy = make_policy(self.pcfg)
+        self.policy.set_normalizer_stats(self.stats)
+        self.policy.to(self.dev).train()
+        self.ema = make_ema(self.policy, self.pcfg.ema).to(self.dev) if self.pcfg.ema.enabled else None
+        self.opt = torch.optim.AdamW(self.policy.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), weight_decay=cfg.weight_decay)
+        self.lr_sched = get_scheduler("cosine", self.opt, num_warmup_steps=cfg.effective_warmup, num_training_steps=cfg.steps)
+        self.gen = torch.Generator(device=self.dev).manual_seed(cfg.seed * 1_000_003 + self.info.rank + 1)
+
+    def _resume(self) -> None:
+        """Restore weights, EMA, optimiser, LR schedule, RNG, step and best validation loss from latest.pt."""
+        import json
+
+        from fgo_studio.checkpoint import read_checkpoint
+
+        raw = read_checkpoint(self.run.latest, map_location=self.dev)
+        if json.loads(raw["config"]) != json.loads(json.dumps(self.pcfg.to_dict())):
+            raise CheckpointError(
+                f"{self.run.latest} was trained with a different policy config than this command builds; "
+                "resume with the same --policy/--preset/--obs/dataset, or choose another --out"
+            )
+        extra = raw.get("extra", {})
+        for k in ("optimizer", "lr_scheduler", "rng", "step"):
+            if k not in extra:
+                raise CheckpointError(f"{self.run.latest} has no {k!r} in its trainer state; it cannot be resumed")
+        self.policy.load_state_dict(raw["state_dict"])
+        if self.ema is not None and "ema" in extra:
+            self.ema.load_state_dict(extra["ema"])
+        self.opt.load_state_dict(extra["optimizer"])
+        self.lr_sched.load_state_dict(extra["lr_scheduler"])
+        _set_rng_state(extra["rng"], self.gen)
+        self.step_n = int(extra["step"])
+        self.best_val = float(extra.get("best_val", math.inf))
+        if self.log:
+            self.log.write("status", self.step_n, state="resumed", checkpoint=str(self.run.latest))
+
+    def _write_config(self) -> None:
+        cfg, store = self.cfg, self.store
+        write_json_atomic(self.run.config, {
+            "train": cfg.to_dict(), "policy": self.pcfg.to_dict(), "task": store.attrs.get("task"),
+            "model_seed": store.attrs.get("model_seed"), "obs_keys": self.keys, "world_size": self.info.world_size,
+            "dataset": {"path": os.path.abspath(cfg.dataset), "n_episodes": store.n_episodes,
+                        "train_episodes": self.train_eps, "val_episodes": self.val_eps, "n_windows": len(self.ds)},
+        })
+        if self.step_n == 0:
+            self.log.write("status", 0, state="started", policy=cfg.policy, world_size=self.info.world_size,
+                           n_parameters=self.policy.n_parameters(), device=str(self.dev))
+
+    # ------------------------------------------------------------- the pieces
+    @property
+    def averaged(self) -> nn.Module:
+        """The network validated, evaluated and sampled: the EMA copy when there is one."""
+        return self.ema.model if self.ema is not None else self.policy
+
+    def step(self, idx: list[int]) -> float:
+        """One optimiser step on the training windows ``idx``; returns the batch loss."""
+        batch = collate(self.ds, idx, self.dev)
+        loss = self.model(batch, self.gen)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.cfg.grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.cfg.grad_clip)
+        self.opt.step()
+        self.lr_sched.step()
+        if self.ema is not None:
+            self.ema.step(self.policy)
+        self.step_n += 1
+        return float(loss.detach())
+
+    @torch.no_grad()
+    def validate(self) -> float | None:
+        """Mean loss of the averaged weights over ``val_batches`` held-out batches (fixed noise seed)."""
+        cfg, val_ds = self.cfg, self.val_ds
+        if val_ds is None or len(val_ds) == 0 or cfg.val_batches == 0:
+            return None
+        g = torch.Generator(device=self.dev).manual_seed(cfg.seed + 7919)
+        losses = []
+        for b in range(cfg.val_batches):
+            idx = list(range(b * cfg.batch_size, min(len(val_ds), (b + 1) * cfg.batch_size)))
+            if not idx:
+                break
+            losses.append(float(self.averaged.compute_loss(collate(val_ds, idx, self.dev), generator=g)))
+        return sum(losses) / len(losses)
+
+    def checkpoint(self, tag_best: bool = False) -> Path:
+        """Write ``step_XXXXXXX.pt`` with the full trainer state; point ``latest.pt`` (and ``best.pt``) at it."""
+        from fgo_studio.checkpoint import save_checkpoint
+
+        extra = {
+            "step": self.step_n, "best_val": self.best_val, "train_config": self.cfg.to_dict(),
+            "world_size": self.info.world_size, "optimizer": self.opt.state_dict(),
+            "lr_scheduler": self.lr_sched.state_dict(), "rng": _rng_state(self.gen),
+            "ema": self.ema.state_dict() if self.ema is not None else None,
+        }
+        path = save_checkpoint(self.run.step_checkpoint(self.step_n), self.policy,
+                               ema_model=self.ema.model if self.ema else None, extra=extra)
+        _link_or_copy(path, self.run.latest)
+        if tag_best:
+            _link_or_copy(path, self.run.best)
+        self.log.write("checkpoint", self.step_n, path=str(path), best=tag_best)
+        self.last_saved = self.step_n
+        return path
+
+    def evaluate(self) -> dict[str, Any]:
+        """Roll out the averaged policy in the simulator, log an 'eval' event (rank 0), return the aggregate."""
+        from fgo_studio.data.sim_env import MODEL_SEED, make_dataset_env
+        from trainers.evaluate import aggregate, evaluate_policy
+
+        if self._env is None:
+            task = self.store.attrs.get("task", "lift")
+            ms = self.store.attrs.get("model_seed", MODEL_SEED)
+            self._env = make_dataset_env("lift" if task == "synthetic" else task,
+                                         obs_mode="pointcloud" if any(is_point_cloud_key(k) for k in self.keys) else "lowdim",
+                                         model_seed=int(MODEL_SEED if ms is None else ms))
+        net = self.averaged
+        was_training = net.training
+        net.eval()
+        with torch.no_grad():
+            eps = evaluate_policy(net, self._env, [10_000 + i for i in range(self.cfg.eval_episodes)],
+                                  max_steps=self.cfg.eval_max_steps)
+        net.train(was_training)
+        agg = aggregate(eps)
+        self.log.write("eval", self.step_n, aggregate=agg, n_episodes=len(eps), source="training")
+        if self._bar is not None:
+            self._bar.set_postfix(success=f"{agg['success_rate']['mean']:.2f}")
+        return agg
+
+    def _after_step(self, end: int, epoch: int) -> None:
+        """Rank 0, after each step: 'train' event, validation, in-training evaluation, checkpoint."""
+        cfg, step = self.cfg, self.step_n
+        if cfg.log_every and (step % cfg.log_every == 0 or step == end):
+            now = time.perf_counter()
+            loss, lr = self._loss_sum / self._loss_n, self.lr_sched.get_last_lr()[0]
+            self.log.write("train", step, loss=loss, lr=lr, samples_per_s=self._samples / max(now - self._t_last, 1e-9), epoch=epoch)
+            self._bar.set_postfix(loss=f"{loss:.4f}", lr=f"{lr:.2e}")
+            self._loss_sum, self._loss_n, self._t_last, self._samples = 0.0, 0, now, 0
+        improved = False
+        if cfg.val_every and (step % cfg.val_every == 0 or step == cfg.steps):
+            v = self.validate()
+            if v is not None:
+                improved = v < self.best_val
+                self.best_val = min(self.best_val, v)
+                self.log.write("val", step, val_loss=v, best_val=self.best_val)
+        if cfg.eval_every and step % cfg.eval_every == 0:
+            self.evaluate()
+        if (cfg.ckpt_every and step % cfg.ckpt_every == 0) or improved:
+            self.checkpoint(tag_best=improved)
+
+    # ---------------------------------------------------------------- the loop
+    def fit(self, stop_at: int | None = None) -> TrainResult:
+        """Train up to ``cfg.steps`` (or ``stop_at``), then write the final checkpoint and status."""
+        from tqdm.auto import tqdm
+
+        cfg, info = self.cfg, self.info
+        self._bar = tqdm(total=cfg.steps, initial=self.step_n, disable=not (self.progress and info.is_main) or None,
+                         desc=f"train {cfg.policy}", dynamic_ncols=True)
+        status = "finished"
+        self._loss_sum, self._loss_n, self._t_last, self._samples = 0.0, 0, time.perf_counter(), 0
+        end = cfg.steps if stop_at is None else min(cfg.steps, stop_at)
+        stop = self.step_n >= end
+        try:
+            while not stop:
+                epoch, first = self.order.position(self.step_n)
+                for idx in self.order.epoch(epoch)[first:]:
+                    self._loss_sum += self.step(idx)
+                    self._loss_n += 1
+                    self._samples += len(idx) * info.world_size
+                    self._bar.update(1)
+                    if info.is_main:
+                        self._after_step(end, epoch)
+                    cancelled = any_flag(self.cancel.cancelled, info)
+                    if cancelled:
+                        status = "cancelled"
+                    if cancelled or self.step_n >= end:
+                        stop = True
+                        break
+        finally:
+            self._bar.close()
+            self.close()
+        if status == "finished" and self.step_n < cfg.steps:
+            status = "stopped"
+        return self._finish(status)
+
+    def _weight_checksums(self) -> list[float] | None:
+        """Under DDP, each rank's sum of weights (all equal after the gradient all-reduce)."""
+        if not self.info.distributed:
+            return None
+        import torch.distributed as dist
+
+        mine = torch.stack([p.detach().double().sum() for p in self.policy.parameters()]).sum().reshape(1).to(self.dev)
+        gathered = [torch.zeros_like(mine) for _ in range(self.info.world_size)]
+        dist.all_gather(gathered, mine)
+        return [float(g.item()) for g in gathered]
+
+    def _finish(self, status: str) -> TrainResult:
+        checksums = self._weight_checksums()
+        latest = None
+        if self.info.is_main:
+            if self.last_saved != self.step_n:
+                no_val_yet = not self.run.best.exists() and (self.val_ds is None or self.cfg.val_every == 0)
+                self.checkpoint(tag_best=no_val_yet)  # without a validation split, best = last
+            latest = self.run.latest
+            self.log.write("status", self.step_n, state=status, **({"param_checksums": checksums} if checksums else {}))
+        return TrainResult(status=status, step=self.step_n, run_dir=self.run.root, latest=latest,
+                           best_val=None if math.isinf(self.best_val) else self.best_val)
+
+    def close(self) -> None:
+        """Close the evaluation simulator, if one was opened."""
+        if self._env is not None:
+            self._env.close()
+            self._env = None
+
+
 def train(cfg: TrainConfig, cancel: CancelToken | None = None, stop_at: int | None = None, progress: bool = True) -> TrainResult:
     """Train ``cfg.policy`` on ``cfg.dataset`` into the run folder ``cfg.out``.
 
@@ -144,217 +446,10 @@ def train(cfg: TrainConfig, cancel: CancelToken | None = None, stop_at: int | No
             interruption would; the LR schedule still spans ``cfg.steps``.
         progress: show a tqdm bar on rank 0.
     """
-    from diffusers.optimization import get_scheduler
-    from tqdm.auto import tqdm
-
-    from fgo_studio.checkpoint import read_checkpoint, save_checkpoint
-    from fgo_studio.data.store import ReplayStore
-    from fgo_studio.data.windows import WindowDataset, compute_stats, split_episodes
-    from fgo_studio.policies import make_policy
-
     cancel = cancel or CancelToken()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     info: DistInfo = setup(cfg.device)
-    dev = info.device
-    run = RunFolder(cfg.out)
-    if run.latest.exists() and not cfg.resume:
-        raise ConfigError(
-            f"run folder {run.root} already has checkpoints; pass --resume to continue it or choose another --out"
-        )
-
-    # ---- data (checked before the run folder is created)
-    if not cfg.dataset:
-        raise ConfigError("no dataset given; pass --dataset PATH (made by 'fgo-studio generate')")
-    store = ReplayStore.open(cfg.dataset, mode="r")
-    if store.n_episodes < 1:
-        raise DatasetError(f"dataset {cfg.dataset!r} has no episodes")
-    keys = select_obs_keys(store.keys(), cfg)
-    train_eps, val_eps = split_episodes(store.n_episodes, cfg.val_ratio, cfg.seed)
-    window_args = dict(horizon=cfg.horizon, n_obs_steps=cfg.n_obs_steps, n_action_steps=cfg.n_action_steps)
-    ds = WindowDataset(store, keys, episodes=train_eps, **window_args)
-    val_ds = WindowDataset(store, keys, episodes=val_eps, **window_args) if val_eps else None
-    stats = compute_stats(store, ["action", *keys], episodes=train_eps)
-    obs_shapes = {k: tuple(store.key_info(k)[0]) for k in keys}
-    action_dim = int(store.key_info("action")[0][0])
-    order = BatchOrder(len(ds), cfg.batch_size, cfg.seed, info.world_size, info.rank)
-    if info.is_main:
-        run.make()
-    log = EventLog(run.events) if info.is_main else None
-
-    # ---- model, optimiser, schedule
-    pcfg = build_policy_config(cfg, obs_shapes, action_dim)
-    torch.manual_seed(cfg.seed)
-    policy = make_policy(pcfg)
-    policy.set_normalizer_stats(stats)
-    policy.to(dev).train()
-    ema = make_ema(policy, pcfg.ema).to(dev) if pcfg.ema.enabled else None
-    opt = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), weight_decay=cfg.weight_decay)
-    lr_sched = get_scheduler("cosine", opt, num_warmup_steps=cfg.effective_warmup, num_training_steps=cfg.steps)
-    gen = torch.Generator(device=dev).manual_seed(cfg.seed * 1_000_003 + info.rank + 1)
-    step, best_val = 0, math.inf
-
-    if cfg.resume and run.latest.exists():
-        raw = read_checkpoint(run.latest, map_location=dev)
-        import json
-
-        if json.loads(raw["config"]) != json.loads(json.dumps(pcfg.to_dict())):
-            raise CheckpointError(
-                f"{run.latest} was trained with a different policy config than this command builds; "
-                "resume with the same --policy/--preset/--obs/dataset, or choose another --out"
-            )
-        extra = raw.get("extra", {})
-        for k in ("optimizer", "lr_scheduler", "rng", "step"):
-            if k not in extra:
-                raise CheckpointError(f"{run.latest} has no {k!r} in its trainer state; it cannot be resumed")
-        policy.load_state_dict(raw["state_dict"])
-        if ema is not None and "ema" in extra:
-            ema.load_state_dict(extra["ema"])
-        opt.load_state_dict(extra["optimizer"])
-        lr_sched.load_state_dict(extra["lr_scheduler"])
-        _set_rng_state(extra["rng"], gen)
-        step = int(extra["step"])
-        best_val = float(extra.get("best_val", math.inf))
-        if log:
-            log.write("status", step, state="resumed", checkpoint=str(run.latest))
-
-    model: nn.Module = _LossModule(policy)
-    if info.distributed:
-        from torch.nn.parallel import DistributedDataParallel as DDP
-
-        model = DDP(model, device_ids=[dev.index] if dev.type == "cuda" else None)
-
-    if info.is_main:
-        write_json_atomic(run.config, {
-            "train": cfg.to_dict(), "policy": pcfg.to_dict(), "task": store.attrs.get("task"), "model_seed": store.attrs.get("model_seed"), "obs_keys": keys, "world_size": info.world_size,
-            "dataset": {"path": os.path.abspath(cfg.dataset), "n_episodes": store.n_episodes,
-                        "train_episodes": train_eps, "val_episodes": val_eps, "n_windows": len(ds)},
-        })
-        if step == 0:
-            log.write("status", 0, state="started", policy=cfg.policy, world_size=info.world_size,
-                      n_parameters=policy.n_parameters(), device=str(dev))
-
-    def save(tag_best: bool = False) -> Path:
-        extra = {
-            "step": step, "best_val": best_val, "train_config": cfg.to_dict(), "world_size": info.world_size,
-            "optimizer": opt.state_dict(), "lr_scheduler": lr_sched.state_dict(), "rng": _rng_state(gen),
-            "ema": ema.state_dict() if ema is not None else None,
-        }
-        path = save_checkpoint(run.step_checkpoint(step), policy, ema_model=ema.model if ema else None, extra=extra)
-        _link_or_copy(path, run.latest)
-        if tag_best:
-            _link_or_copy(path, run.best)
-        log.write("checkpoint", step, path=str(path), best=tag_best)
-        return path
-
-    @torch.no_grad()
-    def validate() -> float | None:
-        if val_ds is None or len(val_ds) == 0 or cfg.val_batches == 0:
-            return None
-        net = ema.model if ema is not None else policy
-        g = torch.Generator(device=dev).manual_seed(cfg.seed + 7919)
-        losses = []
-        for b in range(cfg.val_batches):
-            idx = list(range(b * cfg.batch_size, min(len(val_ds), (b + 1) * cfg.batch_size)))
-            if not idx:
-                break
-            losses.append(float(net.compute_loss(collate(val_ds, idx, dev), generator=g)))
-        return sum(losses) / len(losses)
-
-    sim: dict[str, Any] = {}
-
-    def evaluate_now() -> None:
-        """Roll out the EMA policy in the simulator and log an 'eval' event (rank 0)."""
-        from fgo_studio.data.sim_env import MODEL_SEED, make_dataset_env
-        from trainers.evaluate import aggregate, evaluate_policy
-
-        if "env" not in sim:
-            task = store.attrs.get("task", "lift")
-            ms = store.attrs.get("model_seed", MODEL_SEED)
-            sim["env"] = make_dataset_env("lift" if task == "synthetic" else task,
-                                          obs_mode="pointcloud" if any(is_point_cloud_key(k) for k in keys) else "lowdim",
-                                          model_seed=int(MODEL_SEED if ms is None else ms))
-        net = ema.model if ema is not None else policy
-        was_training = net.training
-        net.eval()
-        with torch.no_grad():
-            eps = evaluate_policy(net, sim["env"], [10_000 + i for i in range(cfg.eval_episodes)], max_steps=cfg.eval_max_steps)
-        net.train(was_training)
-        agg = aggregate(eps)
-        log.write("eval", step, aggregate=agg, n_episodes=len(eps), source="training")
-        bar.set_postfix(success=f"{agg['success_rate']['mean']:.2f}")
-
-    bar = tqdm(total=cfg.steps, initial=step, disable=not (progress and info.is_main) or None,
-               desc=f"train {cfg.policy}", dynamic_ncols=True)
-    status = "finished"
-    loss_sum, loss_n, t_last, samples = 0.0, 0, time.perf_counter(), 0
-    last_saved = -1
-    end = cfg.steps if stop_at is None else min(cfg.steps, stop_at)
-    stop = step >= end
-    while not stop:
-        epoch, first = order.position(step)
-        for idx in order.epoch(epoch)[first:]:
-            batch = collate(ds, idx, dev)
-            loss = model(batch, gen)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            if cfg.grad_clip is not None:
-                torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip)
-            opt.step()
-            lr_sched.step()
-            if ema is not None:
-                ema.step(policy)
-            step += 1
-            loss_sum += float(loss.detach())
-            loss_n += 1
-            samples += len(idx) * info.world_size
-            bar.update(1)
-            if info.is_main:
-                if cfg.log_every and (step % cfg.log_every == 0 or step == end):
-                    now = time.perf_counter()
-                    rate = samples / max(now - t_last, 1e-9)
-                    log.write("train", step, loss=loss_sum / loss_n, lr=lr_sched.get_last_lr()[0],
-                              samples_per_s=rate, epoch=epoch)
-                    bar.set_postfix(loss=f"{loss_sum / loss_n:.4f}", lr=f"{lr_sched.get_last_lr()[0]:.2e}")
-                    loss_sum, loss_n, t_last, samples = 0.0, 0, now, 0
-                improved = False
-                if cfg.val_every and (step % cfg.val_every == 0 or step == cfg.steps):
-                    v = validate()
-                    if v is not None:
-                        improved = v < best_val
-                        best_val = min(best_val, v)
-                        log.write("val", step, val_loss=v, best_val=best_val)
-                if cfg.eval_every and step % cfg.eval_every == 0:
-                    evaluate_now()
-                if (cfg.ckpt_every and step % cfg.ckpt_every == 0) or improved:
-                    save(tag_best=improved)
-                    last_saved = step
-            cancelled = any_flag(cancel.cancelled, info)
-            if cancelled:
-                status = "cancelled"
-            if cancelled or step >= end:
-                stop = True
-                break
-    bar.close()
-    if "env" in sim:
-        sim["env"].close()
-    if status == "finished" and step < cfg.steps:
-        status = "stopped"
-    checksums = None
-    if info.distributed:  # every rank must hold the same weights after DDP's gradient all-reduce
-        import torch.distributed as dist
-
-        mine = torch.stack([p.detach().double().sum() for p in policy.parameters()]).sum().reshape(1).to(dev)
-        gathered = [torch.zeros_like(mine) for _ in range(info.world_size)]
-        dist.all_gather(gathered, mine)
-        checksums = [float(g.item()) for g in gathered]
-    latest = None
-    if info.is_main:
-        if last_saved != step:
-            no_val_yet = not run.best.exists() and (val_ds is None or cfg.val_every == 0)
-            save(tag_best=no_val_yet)  # without a validation split, best = last
-        latest = run.latest
-        log.write("status", step, state=status, **({"param_checksums": checksums} if checksums else {}))
+    result = Trainer(cfg, info, cancel=cancel, progress=progress).setup().fit(stop_at)
     teardown(info)
-    return TrainResult(status=status, step=step, run_dir=run.root, latest=latest,
-                       best_val=None if math.isinf(best_val) else best_val)
+    return result
