@@ -15,4 +15,4 @@ def synthetic_episode(i: int, T: int, points: int = 8) -> dict[str, np.ndarray]:
     state = np.stack([np.full(T, i), t, -t, t * t], axis=1)
     pc = (np.full((T, points, 3), i, np.float32) + t[:, None, None].astype(np.float32)
           + np.linspace(0, 0.1, points, dtype=np.float32)[None, :, None])
-    return {"action": action, "state": state, "agent_pos": action[:, :2].copy(), "point_cloud_front": pc}
+    return {"action": action, "sim_state": state, "agent_pos": action[:, :2].copy(), "point_cloud_front": pc}

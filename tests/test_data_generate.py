@@ -35,7 +35,7 @@ def test_resume_gives_the_same_data_as_one_run(tmp_path):
     r = generate_dataset("lift", 2, noise="human", seed=5, out=tmp_path / "two.zarr", obs_mode="lowdim", progress=False)
     assert r["new_episodes"] == 1
     a, b = ReplayStore.open(tmp_path / "one.zarr"), ReplayStore.open(tmp_path / "two.zarr")
-    assert a.keys() == ["action", "action_delta", "agent_pos", "joint_pos", "object_state", "state", "timestamp"]
+    assert a.keys() == ["action", "action_delta", "agent_pos", "joint_pos", "object_state", "sim_state", "timestamp"]
     _same(a, b, 2)
     assert a.attrs["noise"]["kind"] == "human" and a.attrs["noise"]["jitter_pos_m"] > 0
     assert a.attrs["source"] == "scripted" and a.attrs["control_rate"] == 20.0
@@ -76,7 +76,7 @@ def test_sigkill_during_generate_then_resume(tmp_path):
     prefix = [killed.get_episode(i) for i in range(n)]
     for ep in prefix:
         T = len(ep["action"])
-        assert ep["state"].shape == (T, 32) and ep["action"].shape == (T, 10) and np.isclose(ep["timestamp"][-1], (T - 1) / 20)
+        assert ep["sim_state"].shape == (T, 32) and ep["action"].shape == (T, 10) and np.isclose(ep["timestamp"][-1], (T - 1) / 20)
     # Resume with the same command: it completes, and the finished episodes are untouched.
     done = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]

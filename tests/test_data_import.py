@@ -62,7 +62,7 @@ def test_import_robosuite_demo(demo_file, tmp_path):
     with h5py.File(path, "r") as f:
         for i, n in enumerate((1, 2)):
             ep = s.get_episode(i)
-            np.testing.assert_array_equal(ep["state"], f[f"data/demo_{n}/states"][:])
+            np.testing.assert_array_equal(ep["sim_state"], f[f"data/demo_{n}/states"][:])
             np.testing.assert_allclose(ep["action_delta"], f[f"data/demo_{n}/actions"][:], atol=1e-6)
             # Proprioception rebuilt from the states matches what robosuite observed live.
             np.testing.assert_allclose(ep["agent_pos"][:, :3], eef[n], atol=1e-5)

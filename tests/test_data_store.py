@@ -27,16 +27,16 @@ def test_append_reopen_resume(tmp_path):
     r = ReplayStore.open(p)
     assert r.n_episodes == 2 and r.n_steps == 12
     assert r.episode_ends.tolist() == [5, 12]
-    assert r.keys() == ["action", "agent_pos", "point_cloud_front", "state"]
-    assert r.attrs["task"] == "lift" and r.attrs["schema_version"] == 1 and r.attrs["noise"] == {"kind": "none"}
+    assert r.keys() == ["action", "agent_pos", "point_cloud_front", "sim_state"]
+    assert r.attrs["task"] == "lift" and r.attrs["schema_version"] == 2 and r.attrs["noise"] == {"kind": "none"}
     with ReplayStore.open(p, mode="a") as w:
         w.append_episode(synthetic_episode(2, 4))
     r.refresh()
     assert r.episode_ends.tolist() == [5, 12, 16]
     ep = r.get_episode(2)
     np.testing.assert_array_equal(ep["action"], synthetic_episode(2, 4)["action"])
-    np.testing.assert_array_equal(r.get_episode(1)["state"], synthetic_episode(1, 7)["state"])
-    assert ep["state"].dtype == np.float64 and ep["action"].dtype == np.float32
+    np.testing.assert_array_equal(r.get_episode(1)["sim_state"], synthetic_episode(1, 7)["sim_state"])
+    assert ep["sim_state"].dtype == np.float64 and ep["action"].dtype == np.float32
 
 
 def test_opens_like_dp3_replay_buffer(tmp_path):
@@ -87,9 +87,9 @@ def test_bad_episodes_are_refused_without_writing(tmp_path):
     with ReplayStore.open(p, mode="a") as w:
         ep = synthetic_episode(1, 4)
         with pytest.raises(DatasetError, match="missing required keys"):
-            w.append_episode({k: v for k, v in ep.items() if k != "state"})
+            w.append_episode({k: v for k, v in ep.items() if k != "sim_state"})
         with pytest.raises(DatasetError, match="same length"):
-            w.append_episode({**ep, "state": ep["state"][:2]})
+            w.append_episode({**ep, "sim_state": ep["sim_state"][:2]})
         with pytest.raises(DatasetError, match="do not match"):
             w.append_episode({**ep, "extra": ep["action"]})
         with pytest.raises(DatasetError, match="per-step shape"):
@@ -227,8 +227,8 @@ def test_derived_keys_render_resume_and_demotion(tmp_path):
 
 def test_damaged_chunk_gives_dataset_error(tmp_path):
     p = _make(tmp_path / "d.zarr", (5,))
-    open(os.path.join(p, "data", "state", "0.0"), "wb").write(b"\x00garbage")
-    with pytest.raises(DatasetError, match="cannot read steps 0:5 of 'data/state'"):
+    open(os.path.join(p, "data", "sim_state", "0.0"), "wb").write(b"\x00garbage")
+    with pytest.raises(DatasetError, match="cannot read steps 0:5 of 'data/sim_state'"):
         ReplayStore.open(p).get_episode(0)
 
 
@@ -241,4 +241,4 @@ def test_reader_beside_a_live_writer_sees_only_commits(tmp_path):
         np.testing.assert_array_equal(reader.get_episode(0)["action"], synthetic_episode(0, 5)["action"])
         reader.refresh()
         assert reader.episode_ends.tolist() == [5, 11]
-        np.testing.assert_array_equal(reader.get_episode(1)["state"], synthetic_episode(1, 6)["state"])
+        np.testing.assert_array_equal(reader.get_episode(1)["sim_state"], synthetic_episode(1, 6)["sim_state"])

@@ -116,11 +116,11 @@ def test_record_then_rebuild_from_state_reproduces_live_observations(pc_env):
     for k, v in ep.items():
         assert len(v) == T, k
     assert ep["action"].shape == (T, 10) and ep["action_delta"].shape == (T, 7)
-    assert ep["state"].dtype == np.float64 and ep["state"].shape[1] == env.get_state().shape[0]
+    assert ep["sim_state"].dtype == np.float64 and ep["sim_state"].shape[1] == env.get_state().shape[0]
     np.testing.assert_allclose(np.diff(ep["timestamp"]), 0.05)
     env.reset(seed=99)  # somewhere else entirely
     for t in (0, 5, 11):
-        env.set_state(ep["state"][t])
+        env.set_state(ep["sim_state"][t])
         obs = env.observe()
         for key in env.spec.point_cloud_keys():
             np.testing.assert_array_equal(obs[key], ep[key][t])

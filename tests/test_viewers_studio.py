@@ -209,7 +209,7 @@ def tiny_dataset(app, tmp_path_factory) -> tuple[Path, np.ndarray]:
     path = tmp_path_factory.mktemp("replay") / "lift_tiny.zarr"
     with ReplayStore.create(path, {**ATTRS, "source": "scripted"}) as store:
         store.append_episode(ep)
-    return path, ep["state"]
+    return path, ep["sim_state"]
 
 
 def test_replay_panel_restores_stored_states(app, tiny_dataset):

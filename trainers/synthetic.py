@@ -10,12 +10,14 @@ import os
 
 import numpy as np
 
+from fgo_studio.data.schema import SIM_STATE_KEY
+
 AGENT_POS_DIM, OBJECT_STATE_DIM, ACTION_DIM = 16, 10, 10
 
 
 def synthetic_episode(T: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
     """One episode of length ``T``: ``action (T, 10)``, ``agent_pos (T, 16)``, ``object_state (T, 10)``,
-    ``state (T, 32)``, ``joint_pos (T, 7)`` and ``timestamp (T,)`` at 20 Hz."""
+    ``sim_state (T, 32)``, ``joint_pos (T, 7)`` and ``timestamp (T,)`` at 20 Hz."""
     t = np.arange(T) / 20.0
     freqs = rng.uniform(0.1, 1.0, size=(3, ACTION_DIM))
     phases = rng.uniform(0, 2 * np.pi, size=(3, ACTION_DIM))
@@ -30,7 +32,7 @@ def synthetic_episode(T: int, rng: np.random.Generator) -> dict[str, np.ndarray]
         "action": action.astype(np.float32),
         "agent_pos": agent_pos.astype(np.float32),
         "object_state": object_state.astype(np.float32),
-        "state": rng.standard_normal((T, 32)),
+        SIM_STATE_KEY: rng.standard_normal((T, 32)),
         "joint_pos": np.cumsum(0.01 * rng.standard_normal((T, 7)), axis=0),
         "timestamp": t,
     }

@@ -1,5 +1,5 @@
 """CLI commands of the data layer: ``generate``, ``dataset info``, ``dataset render``,
-``dataset import-robosuite`` (entry points in ``pyproject.toml``).
+``dataset import-robosuite``, ``dataset migrate`` (entry points in ``pyproject.toml``).
 
 Each is ``main(argv, prog) -> int`` with a frozen dataclass parsed by tyro; heavy modules are
 imported inside. Bad input raises ``DatasetError``/``ConfigError``, which the front door prints
@@ -81,6 +81,14 @@ class ImportConfig:
     progress: bool = True
 
 
+@dataclass(frozen=True)
+class MigrateConfig:
+    """Upgrade a dataset to the current schema in place (crash-safe: a kill leaves the old or the new)."""
+
+    path: tyro.conf.Positional[str]
+    """Dataset folder."""
+
+
 def describe(path: str) -> dict:
     """Summary of the dataset at ``path`` as a JSON-ready dict (raises ``DatasetError``)."""
     from fgo_studio.data.store import ReplayStore
@@ -139,6 +147,18 @@ def render_main(argv: list[str], prog: str) -> int:
     done = render_dataset(cfg.path, cfg.cameras or None, cfg.points or None, cfg.camera_size or None, cfg.obs,
                           force=cfg.force, progress=cfg.progress)
     print(f"{cfg.path}: rendered " + (", ".join(f"{k} ({n} episodes)" for k, n in done.items() if n) or "nothing new (all keys complete)"))
+    return 0
+
+
+def migrate_main(argv: list[str], prog: str) -> int:
+    cfg = tyro.cli(MigrateConfig, args=argv, prog=prog)
+    from fgo_studio.data.migrate import migrate_dataset
+
+    r = migrate_dataset(cfg.path)
+    if r["from"] == r["to"]:
+        print(f"{cfg.path}: already schema {r['to']}" + (" (finished an interrupted migration)" if r["changed"] else ""))
+    else:
+        print(f"{cfg.path}: migrated schema {r['from']} -> {r['to']} (MuJoCo state 'state' -> 'sim_state')")
     return 0
 
 

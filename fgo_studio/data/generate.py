@@ -63,7 +63,7 @@ def generate_dataset(
         out: dataset folder; created, or resumed when it exists with the same settings.
         obs_mode: ``"pointcloud"`` also renders ``point_cloud_<camera>`` while recording;
             ``"lowdim"`` keeps ``agent_pos`` and ``object_state``; ``"none"`` stores only
-            ``state``, actions, ``joint_pos`` and ``timestamp`` (render later).
+            ``sim_state``, actions, ``joint_pos`` and ``timestamp`` (render later).
         progress: show a tqdm bar over episodes.
         cameras, n_points, camera_size: override the task's point-cloud settings
             (``obs_mode="pointcloud"`` only; recorded in the ``render`` attribute).

@@ -8,7 +8,7 @@ Layout read::
     data/demo_N/actions (T, 7) robosuite OSC_POSE actions (delta by default)
 
 Each stored state is set in the task's env (same robosuite class) and replayed into the store:
-``state`` as recorded, ``action`` converted to the 10-D absolute target of docs/interfaces.md
+``sim_state`` as recorded, ``action`` converted to the 10-D absolute target of docs/interfaces.md
 (``action_delta`` keeps the original delta action), ``joint_pos``, ``timestamp`` and the
 observations of the chosen mode. The demo's ``model_file`` is not loaded: the states are set in
 the project's own model of the task, so parameters drawn at model construction (Lift's cube
@@ -25,6 +25,7 @@ from typing import Any, Literal
 import numpy as np
 
 from fgo_studio.errors import ConfigError, DatasetError
+from fgo_studio.data.schema import SIM_STATE_KEY
 from fgo_studio.data.store import ReplayStore
 
 
@@ -144,7 +145,7 @@ def import_robosuite(
                         a10 = [make_abs10(a[:3], matrix_from_axis_angle(a[3:6]), a[6]) for a in actions]
                     else:
                         a10 = [abs10_from_delta7(a, p, R) for a, (p, R) in zip(actions, poses)]
-                    ep = {"state": states, "action": np.asarray(a10, np.float32), "joint_pos": obs.pop("joint_pos"),
+                    ep = {SIM_STATE_KEY: states, "action": np.asarray(a10, np.float32), "joint_pos": obs.pop("joint_pos"),
                           "timestamp": np.arange(len(states)) * spec.dt}
                     if input_type != "absolute":
                         ep["action_delta"] = actions.astype(np.float32)

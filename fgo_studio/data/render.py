@@ -1,4 +1,4 @@
-"""States → observations: rebuild point clouds and proprioception of a dataset from ``state``.
+"""States → observations: rebuild point clouds and proprioception of a dataset from ``sim_state``.
 
 Recording can run at the full control rate without rendering; this pass renders afterwards,
 and can re-render a dataset with other cameras or point counts. Every rendered key is written
@@ -14,6 +14,7 @@ from typing import Callable, Literal, Sequence
 import numpy as np
 
 from fgo_studio.errors import DatasetError
+from fgo_studio.data.schema import SIM_STATE_KEY
 from fgo_studio.data.store import ReplayStore
 
 RenderMode = Literal["pointcloud", "lowdim"]
@@ -68,7 +69,7 @@ def render_dataset(
     force: bool = False,
     progress: bool = True,
 ) -> dict[str, int]:
-    """Render the observation keys of every episode of the dataset at ``path`` from ``state``.
+    """Render the observation keys of every episode of the dataset at ``path`` from ``sim_state``.
 
     Args:
         path: the dataset (opened for append).
@@ -110,7 +111,7 @@ def render_dataset(
             bar = tqdm(total=int(lengths[first:].sum()), unit="step", desc="render", disable=not progress)
             for i in range(first, store.n_episodes):
                 todo = [k for k in shapes if start[k] <= i]
-                states = store.get_episode(i, ["state"])["state"]
+                states = store.get_episode(i, [SIM_STATE_KEY])[SIM_STATE_KEY]
                 try:
                     obs = observe_states(env, states, on_step=lambda: bar.update(1))
                 except ConfigError as e:  # a state of another model

@@ -14,8 +14,23 @@ import numpy as np
 from fgo_studio.config import is_point_cloud_key
 from fgo_studio.errors import DatasetError
 
-SCHEMA_VERSION = 1
-"""Bumped whenever the layout or the meaning of an attribute changes."""
+SCHEMA_VERSION = 2
+"""Bumped whenever the layout or the meaning of an attribute changes.
+
+History: 1 stored the flattened MuJoCo state under ``state``; 2 stores it under
+:data:`SIM_STATE_KEY`, because DP3's loaders read ``state`` as proprioception and would
+silently condition on the full simulator state. Schema-1 datasets open read-only (their
+``state`` shows as ``sim_state``); ``fgo-studio dataset migrate PATH`` upgrades them in place.
+"""
+
+READABLE_SCHEMAS = (1, 2)
+"""Schema versions the store opens (older ones read-only)."""
+
+SIM_STATE_KEY = "sim_state"
+"""Dataset key of the flattened MuJoCo state (``env.sim.get_state().flatten()``), float64 (T, S)."""
+
+LEGACY_SIM_STATE_KEY = "state"
+"""Where schema 1 stored the MuJoCo state. In DP3's layout ``state`` means proprioception."""
 
 REQUIRED_ATTRS: dict[str, type | tuple[type, ...]] = {
     "task": str,
@@ -27,7 +42,7 @@ REQUIRED_ATTRS: dict[str, type | tuple[type, ...]] = {
 
 SOURCES = ("teleop", "scripted", "robosuite_import", "synthetic")
 
-REQUIRED_KEYS = ("action", "state")
+REQUIRED_KEYS = ("action", SIM_STATE_KEY)
 """Keys every episode must hold: the action and the flattened MuJoCo state (to rebuild observations)."""
 
 KEY_DTYPES: dict[str, np.dtype] = {
@@ -35,7 +50,7 @@ KEY_DTYPES: dict[str, np.dtype] = {
     "action_delta": np.dtype(np.float32),
     "agent_pos": np.dtype(np.float32),
     "object_state": np.dtype(np.float32),
-    "state": np.dtype(np.float64),
+    SIM_STATE_KEY: np.dtype(np.float64),
     "joint_pos": np.dtype(np.float64),
     "timestamp": np.dtype(np.float64),
 }

@@ -32,8 +32,11 @@ import numpy as np
 
 from fgo_studio.errors import DatasetError
 from fgo_studio.data.schema import (
+    LEGACY_SIM_STATE_KEY,
+    READABLE_SCHEMAS,
     REQUIRED_KEYS,
     SCHEMA_VERSION,
+    SIM_STATE_KEY,
     chunk_steps,
     expected_dtype,
     validate_attrs,
@@ -122,6 +125,10 @@ class ReplayStore:
                 os.close(lock_fd)
                 raise DatasetError(f"{path!r} is open for append by another process; one writer at a time") from None
         try:
+            if mode == "a":
+                from fgo_studio.data.migrate import finish_pending
+
+                finish_pending(path)  # a migration killed after its commit: drop its leftovers
             store = cls(path, mode, lock_fd)
             if mode == "a":
                 store._repair()
@@ -172,15 +179,26 @@ class ReplayStore:
             raise DatasetError(f"{path!r} is not a readable zarr group: {type(e).__name__}: {e}") from e
         if "schema_version" not in attrs:
             raise DatasetError(f"{path!r} has no 'schema_version' attribute; expected an FGO Studio dataset (schema {SCHEMA_VERSION})")
-        if attrs["schema_version"] != SCHEMA_VERSION:
+        version = attrs["schema_version"]
+        if version not in READABLE_SCHEMAS:
             raise DatasetError(
-                f"{path!r} has schema version {attrs['schema_version']!r}; this FGO Studio reads schema {SCHEMA_VERSION}"
+                f"{path!r} has schema version {version!r}; this FGO Studio reads schemas {list(READABLE_SCHEMAS)}"
+            )
+        if version != SCHEMA_VERSION and self.mode == "a":
+            raise DatasetError(
+                f"{path!r} has schema version {version} and opens read-only; "
+                f"upgrade it with 'fgo-studio dataset migrate {path}' to write to it"
             )
         n = attrs.get("n_episodes")
         keys = attrs.get("keys")
         partial = attrs.get("partial", {})
         if not isinstance(n, int) or n < 0 or not isinstance(keys, dict) or not isinstance(partial, dict):
             raise DatasetError(f"{path!r} has a broken commit record: n_episodes={n!r}, keys={keys!r}")
+        # Logical key -> array name under data/ (they differ only for older schemas).
+        disk: dict[str, str] = {}
+        if version == 1 and LEGACY_SIM_STATE_KEY in keys:
+            keys = {(SIM_STATE_KEY if k == LEGACY_SIM_STATE_KEY else k): v for k, v in keys.items()}
+            disk[SIM_STATE_KEY] = LEGACY_SIM_STATE_KEY
         if "data" not in root or not isinstance(root["data"], zarr.hierarchy.Group):
             raise DatasetError(f"{path!r} is missing the 'data' group")
         if "meta" not in root or "episode_ends" not in root["meta"]:
@@ -207,17 +225,18 @@ class ReplayStore:
                     partial[key] = 0
                     self._stale_partial.append(key)
         for key, rec in keys.items():
-            if key not in data:
-                raise DatasetError(f"{path!r} is missing key 'data/{key}' (committed keys: {sorted(keys)})")
-            arr = data[key]
+            name = disk.get(key, key)
+            if name not in data:
+                raise DatasetError(f"{path!r} is missing key 'data/{name}' (committed keys: {sorted(keys)})")
+            arr = data[name]
             want = np.dtype(rec["dtype"])
             if arr.dtype != want or (expected_dtype(key) is not None and arr.dtype != expected_dtype(key)):
-                raise DatasetError(f"'data/{key}' has dtype {arr.dtype}, expected {expected_dtype(key) or want}")
+                raise DatasetError(f"'data/{name}' has dtype {arr.dtype}, expected {expected_dtype(key) or want}")
             if tuple(arr.shape[1:]) != tuple(rec["shape"]):
-                raise DatasetError(f"'data/{key}' has per-step shape {tuple(arr.shape[1:])}, expected {tuple(rec['shape'])}")
+                raise DatasetError(f"'data/{name}' has per-step shape {tuple(arr.shape[1:])}, expected {tuple(rec['shape'])}")
             if arr.shape[0] < n_steps:
                 raise DatasetError(
-                    f"'data/{key}' has {arr.shape[0]} steps but meta/episode_ends says {n_steps}; the dataset is corrupt"
+                    f"'data/{name}' has {arr.shape[0]} steps but meta/episode_ends says {n_steps}; the dataset is corrupt"
                 )
         self._root = root
         self._attrs = attrs
@@ -225,6 +244,7 @@ class ReplayStore:
         self._ends = ends
         self._keys = {k: dict(v) for k, v in keys.items()}
         self._partial = partial
+        self._disk = disk
 
     def _repair(self) -> None:
         """Drop whatever a torn append left beyond the commit point (mode ``"a"`` only)."""
@@ -288,7 +308,7 @@ class ReplayStore:
     def key_info(self, key: str) -> tuple[tuple[int, ...], np.dtype]:
         """Per-step shape and dtype of ``key``."""
         self._check_key(key)
-        arr = self._root["data"][key]
+        arr = self._root["data"][self._disk.get(key, key)]
         return tuple(arr.shape[1:]), arr.dtype
 
     def episode_slice(self, i: int) -> slice:
@@ -303,9 +323,9 @@ class ReplayStore:
         self._check_key(key)
         stop = self.n_steps if stop is None else min(stop, self.n_steps)
         try:
-            return np.asarray(self._root["data"][key][start:stop])
+            return np.asarray(self._root["data"][self._disk.get(key, key)][start:stop])
         except Exception as e:  # a damaged chunk file
-            raise DatasetError(f"cannot read steps {start}:{stop} of 'data/{key}' in {self.path!r}: {type(e).__name__}: {e}") from e
+            raise DatasetError(f"cannot read steps {start}:{stop} of 'data/{self._disk.get(key, key)}' in {self.path!r}: {type(e).__name__}: {e}") from e
 
     def get_episode(self, i: int, keys: Iterable[str] | None = None) -> dict[str, np.ndarray]:
         """Episode ``i`` as ``{key: (T, *step_shape)}`` for ``keys`` (default: all complete keys)."""
@@ -342,7 +362,7 @@ class ReplayStore:
 
         Args:
             episode: ``{key: (T, *step_shape)}`` with the same ``T >= 1`` for every key. Must hold
-                ``action`` and ``state``; after the first episode the keys must match the store's
+                ``action`` and ``sim_state`` (:data:`~fgo_studio.data.schema.SIM_STATE_KEY`); after the first episode the keys must match the store's
                 (keys listed in ``derived_keys`` — rendered observations — may be left out and
                 become partial, to be rendered later).
             attrs_update: user attributes written in the same commit (e.g. generation progress),
@@ -354,6 +374,11 @@ class ReplayStore:
         if bad:
             raise DatasetError(f"attributes {bad} are owned by the store")
         ep = {k: np.asarray(v) for k, v in episode.items()}
+        if LEGACY_SIM_STATE_KEY in ep:
+            raise DatasetError(
+                f"key {LEGACY_SIM_STATE_KEY!r} is not stored (schema {SCHEMA_VERSION}): in DP3's layout it means proprioception; "
+                f"put the MuJoCo state under {SIM_STATE_KEY!r} and proprioception under 'agent_pos'"
+            )
         missing = [k for k in REQUIRED_KEYS if k not in ep]
         if missing:
             raise DatasetError(f"episode is missing required keys {missing}; got {sorted(ep)}")

@@ -2,13 +2,14 @@
 
 Each step ``t`` stores the observation of the state *before* the action and the action taken
 (DP3 / diffusion_policy convention). With ``render=False`` nothing is rendered; point clouds can
-be rebuilt later from ``state`` with the same :class:`~fgo_studio.sim.observations.ObservationPipeline`.
+be rebuilt later from ``sim_state`` with the same :class:`~fgo_studio.sim.observations.ObservationPipeline`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from fgo_studio.data.schema import SIM_STATE_KEY
 from fgo_studio.sim.human_noise import HumanNoise
 
 
@@ -36,7 +37,7 @@ def record_episode(
     Returns:
         ``(episode, success)``. ``episode`` maps the keys of docs/interfaces.md to arrays of
         length ``T``: ``action (T, 10) f32``, ``action_delta (T, 7) f32``, ``agent_pos (T, 16) f32``,
-        ``object_state (T, D) f32``, ``state (T, S) f64``, ``joint_pos (T, 7) f64``,
+        ``object_state (T, D) f32``, ``sim_state (T, S) f64``, ``joint_pos (T, 7) f64``,
         ``timestamp (T,) f64`` and, when rendering, ``point_cloud_<camera> (T, P, 3) f32``.
     Raises:
         ObservationError: a frame had NaN or impossible depth (the episode is not returned).
@@ -50,7 +51,7 @@ def record_episode(
     if render:
         pipe.ensure_renderer()
     limit = env.spec.episode_length if max_steps is None else int(max_steps)
-    keys = ["action", "action_delta", "agent_pos", "object_state", "state", "joint_pos", "timestamp"]
+    keys = ["action", "action_delta", "agent_pos", "object_state", SIM_STATE_KEY, "joint_pos", "timestamp"]
     if render:
         keys += list(env.spec.point_cloud_keys())
     ep: dict[str, list] = {k: [] for k in keys}
@@ -59,7 +60,7 @@ def record_episode(
         env.raw.sim.forward()
         ep["agent_pos"].append(pipe.agent_pos())
         ep["object_state"].append(pipe.object_state())
-        ep["state"].append(env.get_state())
+        ep[SIM_STATE_KEY].append(env.get_state())
         ep["joint_pos"].append(pipe.joint_positions())
         ep["timestamp"].append(t * env.spec.dt)
         if render:
@@ -73,6 +74,6 @@ def record_episode(
         success = success or info["success"]
         if stop_on_success and held >= env.spec.success_hold:
             break
-    dtypes = {"state": np.float64, "joint_pos": np.float64, "timestamp": np.float64}
+    dtypes = {SIM_STATE_KEY: np.float64, "joint_pos": np.float64, "timestamp": np.float64}
     out = {k: np.asarray(v, dtype=dtypes.get(k, np.float32)) for k, v in ep.items()}
     return out, bool(success)

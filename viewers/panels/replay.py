@@ -11,6 +11,7 @@ import os
 
 import numpy as np
 
+from fgo_studio.data.schema import SIM_STATE_KEY
 from fgo_studio.errors import DatasetError
 from viewers.panels.base import PlayingPanel, md_escape
 
@@ -97,8 +98,8 @@ class ReplayPanel(PlayingPanel):
                     f"dataset {path!r} is for task {task!r} but the studio runs {self.app.env.spec.name!r}; "
                     f"restart with --task {task}"
                 )
-            if "state" not in store.keys():
-                raise DatasetError(f"dataset {path!r} has no 'state' key to replay; keys: {store.keys()}")
+            if SIM_STATE_KEY not in store.keys():
+                raise DatasetError(f"dataset {path!r} has no {SIM_STATE_KEY!r} key (simulator state) to replay; keys: {store.keys()}")
             if store.n_episodes == 0:
                 raise DatasetError(f"dataset {path!r} has no episodes yet")
         except BaseException:
@@ -116,7 +117,7 @@ class ReplayPanel(PlayingPanel):
         if not 0 <= i < store.n_episodes:
             raise DatasetError(f"episode must be in [0, {store.n_episodes - 1}], got {i}")
         sl = store.episode_slice(i)
-        states = np.asarray(store.read("state", sl.start, sl.stop), dtype=np.float64)
+        states = np.asarray(store.read(SIM_STATE_KEY, sl.start, sl.stop), dtype=np.float64)
         expected = self.app.env.get_state().shape
         if states.ndim != 2 or states.shape[1:] != expected:
             raise DatasetError(f"episode {i} has states of shape {states.shape[1:]}, the {self.app.env.spec.name!r} env needs {expected}")
