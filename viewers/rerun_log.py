@@ -1,0 +1,226 @@
+"""Headless Rerun logging of traces (and the shared file writing used by dataset and eval logs).
+
+Every writer goes through :func:`atomic_rrd`: the recording streams into a temporary file in the
+target folder, which is renamed over the target only once everything was logged and flushed, so
+an error (or a crash) never leaves a partial ``.rrd`` at the target path.
+
+The recording stream is passed around explicitly (never ``with stream:``, which would leak onto
+the thread). Entity paths and timelines are documented in ``docs/rerun.md``; the trace layout:
+
+- timeline ``denoise_step`` (0 = first, noisiest reverse step);
+- ``world/<policy>/<chunk>``: ``LineStrips3D`` of action dims 0–2 (world frame, m) for
+  ``chunk`` in ``x_t, x_base, x_fine, x0_hat``; ``world/<policy>/x0_hat/executed`` the executed part;
+- ``trace/<policy>/<chunk>/<dim>``: ``Scalars`` with N series (one per chunk index), action units;
+- ``trace/<policy>/dct/<x_t|x0_hat>``: ``BarChart`` of the DCT energy per frequency (normalised units);
+- ``trace/<policy>/haar/<x_t|x0_hat>/<band>``: ``BarChart`` of Haar coefficient energy per position;
+- ``trace/<policy>/{f_t, omega_t, timestep, energy_above_f_t}``, ``trace/compare/x0_hat_distance``: ``Scalars``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+import uuid
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from fgo_studio.errors import FGOStudioError
+
+APPLICATION_ID = "fgo_studio"
+TRACE_TIMELINE = "denoise_step"
+FRAME_TIMELINE = "frame"
+COLORS = {
+    "x_t": (150, 150, 150),
+    "x_base": (66, 135, 245),
+    "x_fine": (245, 166, 35),
+    "x0_hat": (46, 204, 113),
+    "executed": (231, 76, 60),
+}
+"""RGB colour of each chunk's path (the Inspect tab uses the same)."""
+POLICY_COLORS = {"dp3": (52, 101, 164), "fgo": (204, 0, 102)}
+
+
+class RerunLogError(FGOStudioError):
+    """A .rrd file could not be written."""
+
+
+def atomic_rrd_check(path: str | os.PathLike) -> Path:
+    """Check that ``path`` can be an output .rrd (suffix, not a folder, folder creatable); returns it."""
+    path = Path(path)
+    if path.suffix != ".rrd":
+        raise RerunLogError(f"the output file must end in .rrd, got {str(path)!r}")
+    if path.is_dir():
+        raise RerunLogError(f"the output path {path} is a folder; expected a .rrd file path")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RerunLogError(f"cannot create the folder of {path}: {e}") from e
+    if not os.access(path.parent, os.W_OK):
+        raise RerunLogError(f"cannot write into {path.parent}: permission denied")
+    return path
+
+
+@contextlib.contextmanager
+def atomic_rrd(path: str | os.PathLike, blueprint: Any = None, application_id: str = APPLICATION_ID) -> Iterator[Any]:
+    """Yield a ``rr.RecordingStream`` that saves to ``path`` only if the block finishes.
+
+    The stream writes to ``.<name>.<random>.tmp`` beside ``path``; on success it is flushed,
+    disconnected and renamed over ``path``; on any exception the temporary file is removed.
+    """
+    import rerun as rr
+
+    path = atomic_rrd_check(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
+    try:
+        rec.save(tmp, default_blueprint=blueprint)
+        yield rec
+        rec.flush()
+        rec.disconnect()
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp made it 0600; a .rrd is an ordinary file
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(Exception):
+            rec.disconnect()
+        raise
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def _strip(chunk: np.ndarray) -> np.ndarray:
+    """(N, 3) float32 positions of a chunk (N, Da) in action units."""
+    return np.ascontiguousarray(chunk[:, :3], dtype=np.float32)
+
+
+# ------------------------------------------------------------------------------- blueprint
+def trace_blueprint(dim_names: list[str]) -> Any:
+    """A default layout like the Inspect tab: paths, per-policy spectra, x̂0 per dimension, schedules."""
+    import rerun.blueprint as rrb
+
+    def side(p: str) -> Any:
+        return rrb.Vertical(
+            rrb.BarChartView(origin=f"trace/{p}/dct/x_t", name=f"{p.upper()} DCT energy of x_t"),
+            rrb.BarChartView(origin=f"trace/{p}/dct/x0_hat", name=f"{p.upper()} DCT energy of x̂0"),
+            rrb.BarChartView(origin=f"trace/{p}/haar/x0_hat/energy", name=f"{p.upper()} Haar energy per band of x̂0"),
+            rrb.TimeSeriesView(origin=f"trace/{p}/x0_hat/{dim_names[0]}", name=f"{p.upper()} x̂0 {dim_names[0]} per chunk index"),
+            name=p.upper(),
+        )
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="world", name="chunks (world frame)"),
+                rrb.TimeSeriesView(contents=["trace/fgo/f_t", "trace/dp3/f_t"], name="f_t"),
+                rrb.TimeSeriesView(contents=["trace/fgo/omega_t", "trace/compare/**"], name="ω_t and ‖x̂0 FGO − DP3‖"),
+                rrb.TextDocumentView(origin="trace/summary", name="summary"),
+                row_shares=[3, 1, 1, 1],
+            ),
+            side("dp3"),
+            side("fgo"),
+            column_shares=[2, 1, 1],
+        ),
+        rrb.TimePanel(timeline=TRACE_TIMELINE, expanded=True),
+        collapse_panels=False,
+    )
+
+
+# ----------------------------------------------------------------------------------- trace
+def summary_markdown(pair: Any) -> str:
+    """The trace's inputs and numbers as Markdown (the .rrd's ``trace/summary``)."""
+    from viewers.chunk_views import chunk_distance, chunk_metrics
+
+    lines = [f"**observation** {pair.observation.label} · **seed** {pair.seed}", "",
+             "| | DP3 | FGO |", "|---|---|---|"]
+    d, f = pair.dp3, pair.fgo
+    md, mf = chunk_metrics(d.final_action), chunk_metrics(f.final_action)
+    lines += [f"| weights | {d.label} | {f.label} |",
+              f"| reverse steps | {d.n_steps} | {f.n_steps} |",
+              f"| network evaluations | {d.n_network_evaluations} | {f.n_network_evaluations} |",
+              f"| trace time (s) | {d.seconds:.3f} | {f.seconds:.3f} |",
+              f"| ATV of final chunk | {md['atv']:.5f} | {mf['atv']:.5f} |",
+              f"| JerkRMS of final chunk positions (m/s³) | {md['jerk_rms']:.3f} | {mf['jerk_rms']:.3f} |",
+              "", f"‖x̂0 FGO − DP3‖ (final, action units) = {chunk_distance(f.final_action, d.final_action):.5f}"]
+    return "\n".join(lines)
+
+
+def log_policy_trace(rec: Any, t: Any, dim_names: list[str]) -> None:
+    """Log one :class:`~viewers.inspection.PolicyTrace` on the ``denoise_step`` timeline."""
+    import rerun as rr
+
+    from viewers.chunk_views import dct_energy, energy_above, haar_band_names, haar_energy, haar_levels
+    from viewers.inspection import CHUNK_LABELS, CHUNKS
+
+    p = t.name
+    steps = np.arange(t.n_steps)
+    idx = [rr.TimeColumn(TRACE_TIMELINE, sequence=steps)]
+    n = t.horizon
+    ex = t.executed
+    for c in CHUNKS:
+        strips = [_strip(t.action[c][s]) for s in range(t.n_steps)]
+        rec.send_columns(f"world/{p}/{c}", indexes=idx,
+                         columns=rr.LineStrips3D.columns(strips=strips).partition([1] * t.n_steps))
+        rec.log(f"world/{p}/{c}", rr.LineStrips3D.from_fields(colors=[COLORS[c]], radii=[0.002],
+                                                           labels=[f"{p.upper()} {CHUNK_LABELS[c]}"]), static=True)
+        for d, name in enumerate(dim_names):
+            rec.log(f"trace/{p}/{c}/{name}", rr.SeriesLines(names=[f"n={i}" for i in range(n)]), static=True)
+            rec.send_columns(f"trace/{p}/{c}/{name}", indexes=idx,
+                             columns=rr.Scalars.columns(scalars=t.action[c][:, :, d].astype(np.float64)).partition([n] * t.n_steps))
+    exe = [_strip(t.action["x0_hat"][s][ex]) for s in range(t.n_steps)]
+    rec.send_columns(f"world/{p}/x0_hat/executed", indexes=idx, columns=rr.LineStrips3D.columns(strips=exe).partition([1] * t.n_steps))
+    rec.log(f"world/{p}/x0_hat/executed", rr.LineStrips3D.from_fields(colors=[COLORS["executed"]], radii=[0.004]), static=True)
+    rec.log(f"world/{p}/final", rr.LineStrips3D([_strip(t.final_action)], colors=[POLICY_COLORS[p]], radii=[0.003],
+                                                labels=[f"{p.upper()} final chunk"]), static=True)
+    for name, vals in (("f_t", t.cutoffs), ("omega_t", t.weights), ("timestep", t.timesteps),
+                       ("energy_above_f_t", [energy_above(t.normalised["x_t"][s], t.cutoffs[s]) for s in steps])):
+        rec.send_columns(f"trace/{p}/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(vals, np.float64)))
+    bands = haar_band_names(n)
+    for s in steps:
+        rec.set_time(TRACE_TIMELINE, sequence=int(s))
+        for c in ("x_t", "x0_hat"):
+            x = t.normalised[c][s]
+            rec.log(f"trace/{p}/dct/{c}", rr.BarChart(dct_energy(x)))
+            rec.log(f"trace/{p}/haar/{c}/energy", rr.BarChart(haar_energy(x)))
+            for band, coeff in zip(bands, haar_levels(x)):
+                rec.log(f"trace/{p}/haar/{c}/{band}", rr.BarChart(coeff))
+
+
+def log_trace_pair(rec: Any, pair: Any, dim_names: list[str] | None = None) -> None:
+    """Log a :class:`~viewers.inspection.TracePair` (both policies, comparison, summary) to ``rec``."""
+    import rerun as rr
+
+    from viewers.inspection import action_dim_names
+
+    dims = dim_names or action_dim_names(pair.fgo.final_action.shape[1])
+    rec.reset_time()
+    obs = pair.observation
+    if obs.eef_pos is not None:
+        rec.log("world/observation/eef", rr.Points3D([np.asarray(obs.eef_pos, np.float32)], radii=[0.01], colors=[(20, 20, 20)],
+                                                     labels=["end effector"]), static=True)
+    for t in (pair.dp3, pair.fgo):
+        log_policy_trace(rec, t, dims)
+    rec.reset_time()
+    m = min(pair.dp3.n_steps, pair.fgo.n_steps)
+    dist = [float(np.linalg.norm(pair.fgo.action["x0_hat"][s] - pair.dp3.action["x0_hat"][s])) for s in range(m)]
+    rec.send_columns("trace/compare/x0_hat_distance", indexes=[rr.TimeColumn(TRACE_TIMELINE, sequence=np.arange(m))],
+                     columns=rr.Scalars.columns(scalars=np.asarray(dist)))
+    rec.log("trace/x_T", rr.Tensor(pair.x_T.astype(np.float32), dim_names=["chunk", "dim"]), static=True)
+    rec.log("trace/summary", rr.TextDocument(summary_markdown(pair), media_type=rr.MediaType.MARKDOWN), static=True)
+
+
+def write_trace_rrd(path: str | os.PathLike, pair: Any) -> Path:
+    """Write ``pair`` to ``path`` atomically with the default trace blueprint; returns the path."""
+    from viewers.inspection import action_dim_names
+
+    dims = action_dim_names(pair.fgo.final_action.shape[1])
+    with atomic_rrd(path, blueprint=trace_blueprint(dims)) as rec:
+        log_trace_pair(rec, pair, dims)
+    return Path(path)
