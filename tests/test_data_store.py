@@ -53,8 +53,10 @@ def test_opens_like_dp3_replay_buffer(tmp_path):
 
 def test_readers_ignore_torn_append_and_writer_repairs_it(tmp_path):
     p = _make(tmp_path / "d.zarr", (5, 7))
-    # Simulate a torn append: arrays grown and episode_ends extended, commit never written.
+    # Simulate our writer's torn append: tail marked in progress, arrays grown and episode_ends
+    # extended, commit never written.
     root = zarr.open(str(p), "r+")
+    root.attrs["appending"] = {"n_episodes": 3, "n_steps": 20, "new_keys": ["half_written"]}
     for key in root["data"]:
         a = root["data"][key]
         a.resize((20, *a.shape[1:]))

@@ -1,5 +1,5 @@
 """CLI commands of the data layer: ``generate``, ``dataset info``, ``dataset render``,
-``dataset import-robosuite``, ``dataset migrate`` (entry points in ``pyproject.toml``).
+``dataset import-robosuite``, ``dataset migrate``, ``dataset adopt`` (entry points in ``pyproject.toml``).
 
 Each is ``main(argv, prog) -> int`` with a frozen dataclass parsed by tyro; heavy modules are
 imported inside. Bad input raises ``DatasetError``/``ConfigError``, which the front door prints
@@ -89,6 +89,14 @@ class MigrateConfig:
     """Dataset folder."""
 
 
+@dataclass(frozen=True)
+class AdoptConfig:
+    """Commit episodes another writer (e.g. DP3's ReplayBuffer.add_episode) appended beyond the commit point."""
+
+    path: tyro.conf.Positional[str]
+    """Dataset folder."""
+
+
 def describe(path: str) -> dict:
     """Summary of the dataset at ``path`` as a JSON-ready dict (raises ``DatasetError``)."""
     from fgo_studio.data.store import ReplayStore
@@ -159,6 +167,19 @@ def migrate_main(argv: list[str], prog: str) -> int:
         print(f"{cfg.path}: already schema {r['to']}" + (" (finished an interrupted migration)" if r["changed"] else ""))
     else:
         print(f"{cfg.path}: migrated schema {r['from']} -> {r['to']} (MuJoCo state 'state' -> 'sim_state')")
+    return 0
+
+
+def adopt_main(argv: list[str], prog: str) -> int:
+    cfg = tyro.cli(AdoptConfig, args=argv, prog=prog)
+    from fgo_studio.data.store import ReplayStore
+
+    r = ReplayStore.adopt(cfg.path)
+    print(f"{cfg.path}: adopted {r['adopted']} episodes; the dataset now holds {r['n_episodes']}")
+    if r["demoted"]:
+        print(f"rendered keys now partial (run 'fgo-studio dataset render {cfg.path}'): {', '.join(r['demoted'])}")
+    if r["ignored_arrays"]:
+        print(f"arrays FGO Studio never committed, left as they are: {', '.join(r['ignored_arrays'])}")
     return 0
 
 

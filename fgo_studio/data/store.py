@@ -11,10 +11,14 @@ Commit point. An append writes, in order: the data arrays (resize + chunks), the
 zarr's ``DirectoryStore`` writes every key to a temporary file and ``os.replace``-s it, so the
 ``.zattrs`` write is one atomic step: before it the episode does not exist, after it it does.
 Readers only look at the committed prefix (``episode_ends[:n_episodes]``, ``data[:n_steps]``),
-so a reader running beside a live writer never sees half an episode. Opening with ``mode="a"``
-repairs a torn append (truncates arrays and ``episode_ends`` to the commit, removes arrays and
-``*.partial`` temp files it left), so DP3's reader, which trusts ``meta/episode_ends``, sees a
-consistent store again. One writer at a time is enforced with an ``flock`` on ``PATH/.lock``.
+so a reader running beside a live writer never sees half an episode. Before growing anything an
+append commits an ``appending`` record; opening with ``mode="a"`` repairs only such a marked torn
+append (truncates arrays and ``episode_ends`` to the commit, removes the arrays and ``*.partial``
+temp files it left), so DP3's reader, which trusts ``meta/episode_ends``, sees a consistent store
+again. Rows or episode ends beyond the commit that no marked append explains were written by
+something else (DP3's ``ReplayBuffer.add_episode``): the open refuses and changes nothing, and
+:meth:`ReplayStore.adopt` (``fgo-studio dataset adopt``) commits them. Arrays the store never
+committed are never deleted. One writer at a time is enforced with an ``flock`` on ``PATH/.lock``.
 
 Crash safety covers process death (SIGKILL); files are not fsync-ed, so a power loss may lose
 the last appends (the OS may reorder writes to disk).
@@ -138,6 +142,82 @@ class ReplayStore:
             raise
         return store
 
+    @classmethod
+    def adopt(cls, path: str | os.PathLike) -> dict[str, Any]:
+        """Commit episodes that another writer appended beyond the commit point (``dataset adopt``).
+
+        DP3's ``ReplayBuffer.add_episode`` grows every array and ``meta/episode_ends`` but knows
+        nothing of our commit record; this makes those episodes ours. Every complete key must
+        then cover exactly the new ``episode_ends[-1]`` rows (a rendered key that does not is
+        demoted to partial, to be rendered); arrays we never committed are left as they are.
+        Returns ``{"path", "adopted", "n_episodes", "demoted", "ignored_arrays"}``.
+        """
+        path = os.fspath(path)
+        lock_fd = os.open(os.path.join(path, _LOCK_NAME), os.O_RDWR | os.O_CREAT, 0o644) if os.path.isdir(path) else None
+        if lock_fd is None:
+            raise DatasetError(f"no dataset at {path!r}: the folder does not exist")
+        try:
+            try:
+                fcntl.flock(lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise DatasetError(f"{path!r} is open for append by another process; one writer at a time") from None
+            store = cls(path, "a", lock_fd)
+        except BaseException:
+            os.close(lock_fd)
+            raise
+        with store:
+            if store._attrs.get("appending") is not None:
+                store._repair()  # our own torn append goes first; what remains beyond it is foreign
+            return store._adopt_tail()
+
+    def _adopt_tail(self) -> dict[str, Any]:
+        ends_arr = self._root["meta"]["episode_ends"]
+        data = self._root["data"]
+        n_old, steps_old = self._n, self.n_steps
+        all_ends = np.asarray(ends_arr[:], dtype=np.int64)
+        new_ends = all_ends[n_old:]
+        live = set(self._keys) | set(self._partial)
+        ignored = sorted(k for k in data.array_keys() if k not in live)
+        if len(new_ends) == 0:
+            if any(v > 0 for v in self.foreign_tail()["rows"].values()):
+                raise DatasetError(
+                    f"{self.path!r} has rows beyond its {steps_old} committed steps but no episode ends for them "
+                    f"({self.foreign_tail()['rows']}); they cannot be adopted as episodes: copy the folder and truncate by hand"
+                )
+            return {"path": self.path, "adopted": 0, "n_episodes": n_old, "demoted": [], "ignored_arrays": ignored}
+        prev = np.concatenate([[steps_old], new_ends[:-1]])
+        if np.any(new_ends <= prev):
+            raise DatasetError(f"'meta/episode_ends' beyond the commit must be strictly increasing after {steps_old}, found {new_ends.tolist()[:20]}")
+        total = int(new_ends[-1])
+        derived = set(self._attrs.get("derived_keys", []))
+        keys, partial = dict(self._keys), dict(self._partial)
+        pinfo = dict(self._attrs.get("partial_info", {}))
+        demoted = []
+        for key in sorted(keys):
+            rows = int(data[key].shape[0])
+            if rows > total:
+                raise DatasetError(f"'data/{key}' has {rows} rows, more than the last episode end {total}; cannot adopt: copy the folder and fix it by hand")
+            if rows < total:
+                if key not in derived:
+                    raise DatasetError(
+                        f"'data/{key}' has {rows} rows but the episode ends need {total}: the foreign episodes lack "
+                        f"required key {key!r}; cannot adopt them"
+                    )
+                partial[key], pinfo[key] = n_old, keys.pop(key)
+                demoted.append(key)
+        for key in set(partial) | set(demoted):
+            arr = data[key]
+            if arr.shape[0] != total:
+                arr.resize((total, *arr.shape[1:]))
+        for key in keys:
+            arr = data[key]
+            if arr.dtype.kind == "f" and not np.all(np.isfinite(arr[steps_old:total])):
+                raise DatasetError(f"the foreign rows of 'data/{key}' hold NaN or inf; cannot adopt them")
+        adopted = [*self._attrs.get("adopted", []), {"first_episode": n_old, "n_episodes": len(new_ends)}]
+        self._commit(n_episodes=len(all_ends), keys=keys, partial=partial, partial_info=pinfo, adopted=adopted)
+        self._ends = all_ends
+        return {"path": self.path, "adopted": len(new_ends), "n_episodes": self._n, "demoted": demoted, "ignored_arrays": ignored}
+
     def close(self) -> None:
         """Release the writer lock (no-op for readers)."""
         if self._lock_fd is not None:
@@ -247,29 +327,64 @@ class ReplayStore:
         self._disk = disk
 
     def _repair(self) -> None:
-        """Drop whatever a torn append left beyond the commit point (mode ``"a"`` only)."""
-        for dirpath, _dirs, files in os.walk(self.path):
-            for f in files:
-                if f.endswith(".partial"):
-                    os.remove(os.path.join(dirpath, f))
+        """Drop what our own torn append left beyond the commit point (mode ``"a"`` only).
+
+        Only a tail that this store's writer marked as in progress (the ``appending`` record,
+        committed before any array grows) is removed. Rows or episode ends beyond the commit that
+        anything else wrote (DP3's ``ReplayBuffer.add_episode``, a hand edit) make the open fail
+        instead, and nothing is changed; ``fgo-studio dataset adopt`` commits them.
+        """
         data = self._root["data"]
+        ends = self._root["meta"]["episode_ends"]
+        pending = self._attrs.get("appending")
+        if pending is None:
+            self._refuse_foreign(data, ends)
+        else:
+            for dirpath, _dirs, files in os.walk(self.path):
+                for f in files:
+                    if f.endswith(".partial"):
+                        os.remove(os.path.join(dirpath, f))
+            for key in pending.get("new_keys", []):
+                if key in data and key not in self._keys and key not in self._partial:
+                    del data[key]
         for key in self._stale_partial:
             rec = self._attrs["partial_info"][key]
             self._create_array(key, tuple(rec["shape"]), np.dtype(rec["dtype"]), self.n_steps)
         if self._stale_partial:
             self._commit(partial=self._partial)
             self._stale_partial = []
-        live = set(self._keys) | set(self._partial)
-        for key in list(data.array_keys()):
-            if key not in live:
-                del data[key]
-        for key in live:
-            arr = data[key]
-            if arr.shape[0] != self.n_steps:
-                arr.resize((self.n_steps, *arr.shape[1:]))
-        ends = self._root["meta"]["episode_ends"]
-        if ends.shape[0] != self._n:
-            ends.resize((self._n,))
+        if pending is not None:
+            for key in set(self._keys) | set(self._partial):
+                arr = data[key]
+                if arr.shape[0] != self.n_steps:
+                    arr.resize((self.n_steps, *arr.shape[1:]))
+            if ends.shape[0] != self._n:
+                ends.resize((self._n,))
+            self._commit(_drop=("appending",))
+
+    def foreign_tail(self) -> dict[str, Any]:
+        """What lies beyond the commit point: ``{"episode_ends": extra ends, "rows": {key: extra rows}}``."""
+        data = self._root["data"]
+        extra_ends = int(self._root["meta"]["episode_ends"].shape[0]) - self._n
+        rows = {}
+        for key in sorted(set(self._keys) | set(self._partial)):
+            name = self._disk.get(key, key)
+            extra = int(data[name].shape[0]) - self.n_steps
+            if extra:
+                rows[key] = extra
+        return {"episode_ends": extra_ends, "rows": rows}
+
+    def _refuse_foreign(self, data, ends) -> None:
+        tail = self.foreign_tail()
+        if tail["episode_ends"] == 0 and not any(v > 0 for v in tail["rows"].values()):
+            return
+        rows = ", ".join(f"{k} +{v}" for k, v in tail["rows"].items() if v > 0) or "none"
+        raise DatasetError(
+            f"{self.path!r} holds data beyond its {self._n} committed episodes ({self.n_steps} steps) that FGO Studio "
+            f"did not write: {tail['episode_ends']} more episode ends in meta/episode_ends, extra rows: {rows} "
+            f"(for example from DP3's ReplayBuffer.add_episode); nothing was changed. Run "
+            f"'fgo-studio dataset adopt {self.path}' to commit them as episodes, or copy the folder and open the copy"
+        )
 
     # ------------------------------------------------------------------ reading
     @property
@@ -295,7 +410,7 @@ class ReplayStore:
     @property
     def attrs(self) -> dict[str, Any]:
         """Dataset attributes (task, control_rate, action_space, source, noise, schema_version, ...)."""
-        return {k: v for k, v in self._attrs.items() if k not in ("n_episodes", "keys", "partial", "partial_info")}
+        return {k: v for k, v in self._attrs.items() if k not in ("n_episodes", "keys", "partial", "partial_info", "appending")}
 
     def keys(self) -> list[str]:
         """Keys complete for every committed episode (sorted)."""
@@ -341,9 +456,9 @@ class ReplayStore:
         if self.mode != "a" or self._lock_fd is None:
             raise DatasetError(f"dataset {self.path!r} is open read-only; open it with mode='a' to write")
 
-    def _commit(self, **changes: Any) -> None:
-        """The commit point: one atomic write of the root ``.zattrs``."""
-        attrs = {**self._attrs, **changes}
+    def _commit(self, _drop: tuple[str, ...] = (), **changes: Any) -> None:
+        """The commit point: one atomic write of the root ``.zattrs`` (``_drop``: records to remove)."""
+        attrs = {k: v for k, v in {**self._attrs, **changes}.items() if k not in _drop}
         self._root.attrs.put(attrs)
         self._attrs = attrs
         self._n = int(attrs["n_episodes"])
@@ -370,7 +485,7 @@ class ReplayStore:
         """
         self._require_writer()
         attrs_extra = dict(attrs_update or {})
-        bad = [k for k in attrs_extra if k in ("schema_version", "n_episodes", "keys", "partial", "partial_info")]
+        bad = [k for k in attrs_extra if k in ("schema_version", "n_episodes", "keys", "partial", "partial_info", "appending")]
         if bad:
             raise DatasetError(f"attributes {bad} are owned by the store")
         ep = {k: np.asarray(v) for k, v in episode.items()}
@@ -416,6 +531,8 @@ class ReplayStore:
                 raise DatasetError(f"key {k!r} holds NaN or inf values; refusing to store them")
         start, stop = self.n_steps, self.n_steps + T
         data = self._root["data"]
+        # Mark the tail as ours before anything grows, so a reopen after a crash may drop it.
+        self._commit(appending={"n_episodes": self._n + 1, "n_steps": stop, "new_keys": sorted(set(ep) - set(keys))})
         for k, v in ep.items():
             if k in keys:
                 arr = data[k]
@@ -433,7 +550,7 @@ class ReplayStore:
         for k in list(keys):
             if k in partial:
                 keys.pop(k)
-        self._commit(**attrs_extra, n_episodes=self._n + 1, keys=keys, partial=partial)
+        self._commit(_drop=("appending",), **attrs_extra, n_episodes=self._n + 1, keys=keys, partial=partial)
         self._ends = np.append(self._ends, np.int64(stop))
         return self._n - 1
 
@@ -491,7 +608,7 @@ class ReplayStore:
     def update_attrs(self, **attrs: Any) -> None:
         """Set user attributes (not the commit record), atomically."""
         self._require_writer()
-        bad = [k for k in attrs if k in ("schema_version", "n_episodes", "keys", "partial", "partial_info")]
+        bad = [k for k in attrs if k in ("schema_version", "n_episodes", "keys", "partial", "partial_info", "appending")]
         if bad:
             raise DatasetError(f"attributes {bad} are owned by the store")
         self._commit(**attrs)
