@@ -2,6 +2,7 @@
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -11,6 +12,22 @@ import pytest
 from fgo_studio.checkpoint import load_checkpoint
 from trainers.run_folder import read_events
 from trainers.synthetic import make_synthetic_store
+
+
+def _run_bounded(cmd: list[str], env: dict, timeout: float) -> tuple[int, str, str]:
+    """Run ``cmd`` in its own session; on timeout kill the whole group (torchrun *and* its ranks).
+
+    ``subprocess.run(capture_output=True, timeout=...)`` only kills torchrun: a rank left behind
+    keeps the pipes open, and the test would wait on them for ever.
+    """
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        out, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        out, err = p.communicate()
+        pytest.fail(f"torchrun did not finish within {timeout} s\n--- stdout\n{out[-2000:]}\n--- stderr\n{err[-4000:]}")
+    return p.returncode, out, err
 
 
 @pytest.mark.slow
@@ -25,9 +42,10 @@ def test_torchrun_two_gloo_processes(tmp_path):
            "-m", "fgo_studio.cli", "train", "--dataset", ds, "--out", str(run), "--policy", "fgo", "--steps", "4",
            "--batch-size", "2", "--down-dims", "8", "16", "--val-every", "2", "--ckpt-every", "2", "--log-every", "1",
            "--threads", "1", "--device", "cpu"]
-    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=150)
-    assert p.returncode == 0, p.stderr[-3000:]
-    assert p.stdout.count("trained 4 steps") == 1  # only rank 0 reports
+    rc, out, err = _run_bounded(cmd, env, timeout=150)
+    assert rc == 0, err[-3000:]
+    assert out.count("trained 4 steps") == 1  # only rank 0 reports
+    assert "did not return within" not in err  # teardown finished by itself, not by its watchdog
     evs = read_events(run / "events.jsonl")
     train = [e for e in evs if e["event"] == "train"]
     assert [e["step"] for e in train] == [1, 2, 3, 4]  # one writer: no duplicated lines

@@ -44,10 +44,10 @@ def wait_until(cond, timeout: float = 20.0, what: str = "condition") -> None:
 
 
 @pytest.fixture(scope="module")
-def app():
+def app(tmp_path_factory):
     from viewers.app import StudioApp
 
-    studio = StudioApp(task="lift", host="127.0.0.1", port=0, verbose=False)
+    studio = StudioApp(task="lift", host="127.0.0.1", port=0, verbose=False, workspace=tmp_path_factory.mktemp("workspace"))
     yield studio
     studio.close()
 
@@ -81,7 +81,10 @@ def on_worker(app, fn, *args):
 def canvas_pixels(page) -> np.ndarray:
     from PIL import Image
 
-    png = page.locator("canvas").first.screenshot()
+    # A page screenshot clipped to the canvas: an element screenshot waits for two equal animation
+    # frames, which software WebGL on a loaded 2-core machine may not deliver within its timeout.
+    box = page.locator("canvas").first.bounding_box(timeout=30_000)
+    png = page.screenshot(clip=box, timeout=60_000, animations="disabled")
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float64), png
 
 
@@ -320,7 +323,7 @@ def test_studio_command_serves_until_ctrl_c(tmp_path):
 
     exe = Path(sys.executable).with_name("fgo-studio")
     proc = subprocess.Popen(
-        [str(exe), "studio", "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        [str(exe), "studio", "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
         env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
     )
     try:

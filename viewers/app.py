@@ -1,9 +1,11 @@
 """``StudioApp``: the viser server, the task's MuJoCo scene in the browser, and the panels.
 
-The app owns one :class:`~fgo_studio.sim.env.SimEnv` and one :class:`~viewers.worker.Worker`
-thread; only the worker touches the env and pushes the scene. Panels live in tabs of one tab
-group in the control panel; a later panel plugs in by subclassing
-:class:`~viewers.panels.base.Panel` and being listed in :data:`PANELS`.
+The app owns one :class:`~fgo_studio.sim.env.SimEnv` and two :class:`~viewers.worker.Worker`
+threads: the **sim worker**, the only thread that touches the env and pushes the scene, paced at
+the task's control rate; and the **compute worker** for policy inference, denoising traces and
+file I/O, so a trace that takes seconds on a CPU never stalls playback. Panels live in tabs of
+one tab group in the control panel, built in the order of :data:`viewers.panels.PANELS`; each
+receives a :class:`~viewers.context.StudioContext`, not the app.
 
 The scene is mjviser's :class:`ViserMujocoScene` of robosuite's compiled model. robosuite puts
 collision geoms in group 0, visual meshes in group 1 and controller target markers in group 2;
@@ -15,6 +17,7 @@ from __future__ import annotations
 import logging
 import os
 import threading
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -34,7 +37,7 @@ CAMERA_LOOK_AT = (-0.2, 0.0, 0.95)
 
 
 class StudioApp:
-    """The studio: a viser server showing one task, with the Simulation and Replay panels.
+    """The studio: a viser server showing one task, with the panels of :data:`viewers.panels.PANELS`.
 
     Args:
         task: task registry key (``fgo_studio.sim.TASKS``).
@@ -43,6 +46,8 @@ class StudioApp:
         dataset: optional dataset folder that the Replay panel opens at start.
         env: an already built env to use instead of building one (it is closed by :meth:`close`).
         verbose: let viser print its own start-up banner.
+        workspace: the studio's folder (datasets in ``data/``, runs and jobs in ``runs/``; created).
+        panels: panel classes to build, in tab order (default :data:`viewers.panels.PANELS`).
     """
 
     def __init__(
@@ -53,12 +58,16 @@ class StudioApp:
         dataset: str | os.PathLike | None = None,
         env: "SimEnv | None" = None,
         verbose: bool = True,
+        workspace: str | os.PathLike = "fgo-workspace",
+        panels: "list[type] | None" = None,
     ) -> None:
         import viser
         from mjviser import ViserMujocoScene
 
         from fgo_studio.sim import make_env
-        from viewers.panels import ReplayPanel, SimulationPanel
+        from trainers.jobs import JobManager
+        from viewers.context import StudioContext
+        from viewers.panels import PANELS
         from viewers.worker import Worker
 
         self.env = env if env is not None else make_env(task, obs_mode="lowdim", seed=0)
@@ -73,13 +82,22 @@ class StudioApp:
             self._show_only_visual_geoms()
             self.server.initial_camera.position = CAMERA_POSITION
             self.server.initial_camera.look_at = CAMERA_LOOK_AT
-            self.worker = Worker(rate_hz=self.env.spec.control_freq, on_error=self._on_worker_error)
+            self.worker = Worker(rate_hz=self.env.spec.control_freq, on_error=self._on_worker_error, name="studio-sim")
+            self.compute = Worker(rate_hz=self.env.spec.control_freq, on_error=self._on_worker_error, name="studio-compute")
+            self.workspace = Path(workspace).expanduser().resolve()
+            (self.workspace / "data").mkdir(parents=True, exist_ok=True)
+            self.ctx = StudioContext(
+                server=self.server, env=self.env, sim=self.worker, compute=self.compute,
+                jobs=JobManager(self.workspace / "runs"), workspace=self.workspace,
+                push_scene=self.push_scene, notify=self.notify, scene=self.scene,
+                options={"dataset": dataset},
+            )
             self.server.gui.add_markdown(f"**FGO Studio** · task `{self.env.spec.name}`")
             tabs = self.server.gui.add_tab_group()
-            self.simulation = SimulationPanel(self, tabs)
-            self.worker.submit(self.simulation.reset, 0).result(timeout=60)
-            self.replay = ReplayPanel(self, tabs, dataset=dataset)  # opens `dataset` after that reset
-            self.panels = [self.simulation, self.replay]
+            for cls in (PANELS if panels is None else panels):
+                self.ctx.panels.append(cls(self.ctx, tabs))
+            for p in self.ctx.panels:  # in tab order: Simulation's first reset comes before Replay opens
+                p.start()
         except BaseException:
             self.close()
             raise
@@ -117,11 +135,27 @@ class StudioApp:
         return np.asarray(self.scene_node(self.body_handle_name(body)).batched_positions[0], dtype=np.float64).copy()
 
     # --- panels --------------------------------------------------------------------------------
+    @property
+    def panels(self) -> list:
+        """The built panels in tab order."""
+        ctx = getattr(self, "ctx", None)
+        return [] if ctx is None else ctx.panels
+
+    def panel(self, key):
+        """The panel of class ``key`` or titled ``key`` (see :meth:`StudioContext.panel`)."""
+        return self.ctx.panel(key)
+
+    @property
+    def simulation(self):
+        return self.ctx.panel("Simulation")
+
+    @property
+    def replay(self):
+        return self.ctx.panel("Replay")
+
     def activate(self, panel) -> None:
         """``panel`` takes over the simulator: every other panel stops playing."""
-        for p in getattr(self, "panels", []):
-            if p is not panel:
-                p.pause()
+        self.ctx.activate(panel)
 
     def notify(self, title: str, body: str, color: str | None = None) -> None:
         """Show a notification in every connected browser."""
@@ -145,16 +179,19 @@ class StudioApp:
         return f"http://{host}:{self.port}"
 
     def close(self) -> None:
-        """Stop the worker, close the dataset and the env, stop the server (idempotent)."""
+        """Stop the workers, close the panels and the env, stop the server (idempotent)."""
         if self._closed:
             return
         self._closed = True
-        worker = getattr(self, "worker", None)
-        if worker is not None:
-            worker.close()
-        replay = getattr(self, "replay", None)
-        if replay is not None:
-            replay.close()
+        for name in ("worker", "compute"):
+            w = getattr(self, name, None)
+            if w is not None:
+                w.close()
+        for p in reversed(self.panels):
+            try:
+                p.close()
+            except Exception:  # noqa: BLE001 - one panel's failure must not keep the rest open
+                log.exception("studio: closing panel %s failed", p.title)
         try:
             self.server.stop()
         finally:

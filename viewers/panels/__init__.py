@@ -1,11 +1,18 @@
-"""Studio panels: small classes, each building its widgets inside its own tab.
+"""Studio panels: one file per tab, listed in :data:`PANELS` in tab order.
 
-A panel takes the :class:`~viewers.app.StudioApp` and the tab group to add its tab to. Its
-callbacks never touch the simulator themselves; they hand the work to ``app.worker``.
+A panel class takes a :class:`~viewers.context.StudioContext` and the tab group to add its tab
+to (see :class:`~viewers.panels.base.Panel`). A new tab is one new file here plus one line in
+:data:`PANELS`; the app builds, starts and closes the panels by looping over the list.
 """
 
-from viewers.panels.base import Panel
+from viewers.panels.base import Panel, PlayingPanel
 from viewers.panels.replay import ReplayPanel
-from viewers.panels.scene import SimulationPanel
+from viewers.panels.simulation import SimulationPanel
 
-__all__ = ["Panel", "ReplayPanel", "SimulationPanel"]
+PANELS: list[type[Panel]] = [
+    SimulationPanel,
+    ReplayPanel,
+]
+"""Panel classes in tab order."""
+
+__all__ = ["PANELS", "Panel", "PlayingPanel", "ReplayPanel", "SimulationPanel"]

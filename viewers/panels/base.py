@@ -1,18 +1,27 @@
-"""``Panel``: what every studio panel shares (its tab, error display, hand-off to the worker)."""
+"""``Panel``: what every studio panel shares (its tab, status line, error display, and hand-off to
+the two workers).
+
+A panel gets a :class:`~viewers.context.StudioContext` and the tab group; it builds its widgets in
+:meth:`Panel.build` inside its own tab. Callbacks run on viser's threads and must return at once:
+simulator work goes to the sim worker (:meth:`Panel.submit`), anything slower (inference,
+traces, file I/O) to the compute worker (:meth:`Panel.compute`).
+"""
 
 from __future__ import annotations
 
 import logging
-import re
 from concurrent.futures import Future
 from typing import TYPE_CHECKING, Any, Callable
 
 from fgo_studio.errors import FGOStudioError
+from viewers.widgets.status import StatusLine, md_escape
 
 if TYPE_CHECKING:
     import viser
 
-    from viewers.app import StudioApp
+    from viewers.context import StudioContext
+
+__all__ = ["Panel", "PlayingPanel", "describe_error", "md_escape"]
 
 log = logging.getLogger(__name__)
 
@@ -24,26 +33,22 @@ def describe_error(e: BaseException) -> str:
     return f"{type(e).__name__}: {e}"
 
 
-def md_escape(text: str) -> str:
-    """Escape the characters Markdown would read as formatting (paths have ``_`` and ``*``)."""
-    return re.sub(r"([\\`*_\[\]<>#|])", r"\\\1", text)
-
-
 class Panel:
-    """Base class: subclasses set :attr:`title`, build widgets in :meth:`build` and stop in :meth:`pause`.
+    """Base class: subclasses set :attr:`title`, build widgets in :meth:`build`, stop in :meth:`pause`.
 
     Attributes:
-        app: the owning :class:`~viewers.app.StudioApp`.
+        ctx: the studio context (env, workers, jobs, workspace, notify, ...).
+        server: ``ctx.server``.
         tab: the panel's tab; widgets are added inside ``with self.tab:``.
-        last_error: the last error message shown by the panel, or ``None``.
+        status: the panel's :class:`~viewers.widgets.StatusLine`, created by :meth:`add_status`.
     """
 
     title = "Panel"
 
-    def __init__(self, app: "StudioApp", tabs: "viser.GuiTabGroupHandle") -> None:
-        self.app = app
-        self.server = app.server
-        self.last_error: str | None = None
+    def __init__(self, ctx: "StudioContext", tabs: "viser.GuiTabGroupHandle") -> None:
+        self.ctx = ctx
+        self.server = ctx.server
+        self.status: StatusLine | None = None
         self.tab = tabs.add_tab(self.title)
         with self.tab:
             self.build()
@@ -51,36 +56,67 @@ class Panel:
     def build(self) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def start(self) -> None:
+        """Called once every panel is built (a panel may then look up the others)."""
+
     def pause(self) -> None:
         """Stop whatever the panel is playing (another panel takes over the simulator)."""
 
-    # --- helpers -------------------------------------------------------------------------------
-    def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
-        """Run ``fn(*args)`` on the worker; an exception is shown in the panel, never raised here."""
+    def close(self) -> None:
+        """Release what the panel holds (files, timers); the workers are stopped by the app."""
+        self.pause()
 
-        def job() -> Any:
+    # --- helpers -------------------------------------------------------------------------------
+    @property
+    def last_error(self) -> str | None:
+        """The last error message shown by the panel, or ``None``."""
+        return None if self.status is None else self.status.last_error
+
+    @last_error.setter
+    def last_error(self, value: str | None) -> None:
+        if self.status is not None:
+            self.status.last_error = value
+
+    def add_status(self, initial: str = "") -> StatusLine:
+        """Add the panel's status line where the caller's ``with`` block is."""
+        self.status = StatusLine(self.server.gui, initial)
+        return self.status
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
+        """Run ``fn(*args)`` on the sim worker; an exception is shown in the panel, never raised here."""
+        return self.ctx.sim.submit(self._guarded(fn), *args, label=f"{self.title}: {getattr(fn, '__name__', 'job')}")
+
+    def compute(self, fn: Callable[..., Any], *args: Any) -> Future:
+        """Run ``fn(*args)`` on the compute worker (inference, traces, file I/O); errors are shown."""
+        return self.ctx.compute.submit(self._guarded(fn), *args, label=f"{self.title}: {getattr(fn, '__name__', 'job')}")
+
+    def _guarded(self, fn: Callable[..., Any]) -> Callable[..., Any]:
+        def job(*args: Any) -> Any:
             try:
                 return fn(*args)
             except Exception as e:
                 self.show_error(e)
                 raise
 
-        return self.app.worker.submit(job, label=f"{self.title}: {getattr(fn, '__name__', 'job')}")
+        job.__name__ = getattr(fn, "__name__", "job")
+        return job
 
     def show_error(self, e: BaseException | str) -> None:
-        """Show an error in the panel's status and as a notification to every connected browser."""
+        """Show an error in the panel's status line and as a notification to every browser."""
         msg = e if isinstance(e, str) else describe_error(e)
-        self.last_error = msg
         log.warning("%s: %s", self.title, msg)
-        self.set_status(f"**Error:** {md_escape(msg)}")
-        self.app.notify(f"{self.title}: error", msg, color="red")
+        if self.status is not None:
+            self.status.error(msg)
+        self.ctx.notify(f"{self.title}: error", msg, color="red")
 
-    def set_status(self, markdown: str) -> None:  # pragma: no cover - overridden
-        pass
+    def set_status(self, markdown: str) -> None:
+        """Show ``markdown`` in the panel's status line."""
+        if self.status is not None:
+            self.status.set(markdown)
 
 
 class PlayingPanel(Panel):
-    """A panel that plays something at the control rate through a worker ticker named :attr:`ticker`.
+    """A panel that plays something at the control rate through a sim-worker ticker named :attr:`ticker`.
 
     Subclasses set :attr:`ticker`, create ``self.play_button`` in :meth:`build` and define
     ``_tick() -> bool`` (False stops playing).
@@ -90,14 +126,14 @@ class PlayingPanel(Panel):
 
     @property
     def playing(self) -> bool:
-        return self.app.worker.is_ticking(self.ticker)
+        return self.ctx.sim.is_ticking(self.ticker)
 
     def _start_playing(self) -> None:
         self._set_play_label("Pause")
-        self.app.worker.set_ticker(self.ticker, self._tick)
+        self.ctx.sim.set_ticker(self.ticker, self._tick)
 
     def stop(self) -> None:
-        self.app.worker.set_ticker(self.ticker, None)
+        self.ctx.sim.set_ticker(self.ticker, None)
         self._set_play_label("Play")
 
     def pause(self) -> None:

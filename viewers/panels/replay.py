@@ -32,14 +32,10 @@ class ReplayPanel(PlayingPanel):
 
     title = "Replay"
 
-    def __init__(self, app, tabs, dataset: str | os.PathLike | None = None) -> None:
-        self._initial = "" if dataset is None else os.fspath(dataset)
-        super().__init__(app, tabs)
-        if self._initial:
-            self.submit(self.open, self._initial)
-
     def build(self) -> None:
         gui = self.server.gui
+        dataset = self.ctx.options.get("dataset")
+        self._initial = "" if dataset is None else os.fspath(dataset)
         self.store = None
         self.episode = 0
         self.states = np.zeros((0, 0))
@@ -50,7 +46,7 @@ class ReplayPanel(PlayingPanel):
         self.episode_input = gui.add_number("Episode", initial_value=0, min=0, max=0, step=1, disabled=True)
         self.frame_slider = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0, disabled=True)
         self.play_button = gui.add_button("Play", disabled=True)
-        self.status = gui.add_markdown("No dataset open. Enter a path and press **Open**.")
+        self.add_status("No dataset open. Enter a path and press **Open**.")
 
         @self.open_button.on_click
         def _(_) -> None:
@@ -80,6 +76,10 @@ class ReplayPanel(PlayingPanel):
             else:
                 self.play()
 
+    def start(self) -> None:
+        if self._initial:  # after the Simulation panel's first reset, so the first frame stays shown
+            self.submit(self.open, self._initial)
+
     # --- worker-thread work ----------------------------------------------------------------------
     def open(self, path: str) -> None:
         """Open the dataset at ``path`` read-only and show its first episode (worker thread)."""
@@ -93,9 +93,9 @@ class ReplayPanel(PlayingPanel):
         store = ReplayStore.open(path, mode="r")
         try:
             task = store.attrs.get("task")
-            if task != self.app.env.spec.name:
+            if task != self.ctx.env.spec.name:
                 raise DatasetError(
-                    f"dataset {path!r} is for task {task!r} but the studio runs {self.app.env.spec.name!r}; "
+                    f"dataset {path!r} is for task {task!r} but the studio runs {self.ctx.env.spec.name!r}; "
                     f"restart with --task {task}"
                 )
             if SIM_STATE_KEY not in store.keys():
@@ -118,9 +118,9 @@ class ReplayPanel(PlayingPanel):
             raise DatasetError(f"episode must be in [0, {store.n_episodes - 1}], got {i}")
         sl = store.episode_slice(i)
         states = np.asarray(store.read(SIM_STATE_KEY, sl.start, sl.stop), dtype=np.float64)
-        expected = self.app.env.get_state().shape
+        expected = self.ctx.env.get_state().shape
         if states.ndim != 2 or states.shape[1:] != expected:
-            raise DatasetError(f"episode {i} has states of shape {states.shape[1:]}, the {self.app.env.spec.name!r} env needs {expected}")
+            raise DatasetError(f"episode {i} has states of shape {states.shape[1:]}, the {self.ctx.env.spec.name!r} env needs {expected}")
         self.episode, self.states = i, states
         with self.server.atomic():
             self.episode_input.value = i
@@ -131,10 +131,10 @@ class ReplayPanel(PlayingPanel):
     def show_frame(self, k: int) -> None:
         """Restore frame ``k`` of the loaded episode into the env and the scene (worker thread)."""
         k = int(np.clip(k, 0, len(self.states) - 1))
-        self.app.activate(self)
-        self.app.env.set_state(self.states[k])
+        self.ctx.activate(self)
+        self.ctx.env.set_state(self.states[k])
         self.frame = k
-        self.app.push_scene()
+        self.ctx.push_scene()
         self.frame_slider.value = k
         self.refresh()
 
@@ -155,7 +155,7 @@ class ReplayPanel(PlayingPanel):
         """Play from the current frame (from the start when at the last frame)."""
         if self.store is None:
             return
-        self.app.activate(self)
+        self.ctx.activate(self)
         if self.frame >= len(self.states) - 1:
             self.submit(self.show_frame, 0)
         self._start_playing()
@@ -183,6 +183,3 @@ class ReplayPanel(PlayingPanel):
             f"**{name}** · {store.n_episodes} episodes · task `{store.attrs.get('task')}`  \n"
             f"Episode **{self.episode}** · frame **{self.frame}** / {len(self.states) - 1}"
         )
-
-    def set_status(self, markdown: str) -> None:
-        self.status.content = markdown

@@ -41,7 +41,7 @@ class SimulationPanel(PlayingPanel):
         self.reset_button = gui.add_button("Reset", hint="New episode with this seed.")
         self.play_button = gui.add_button("Play", hint="Run the scripted expert at the control rate.")
         self.step_button = gui.add_button("Step", hint="One control step of the scripted expert.")
-        self.status = gui.add_markdown("")
+        self.add_status()
 
         @self.reset_button.on_click
         def _(_) -> None:
@@ -58,13 +58,17 @@ class SimulationPanel(PlayingPanel):
         @self.step_button.on_click
         def _(_) -> None:
             self.stop()
-            self.app.activate(self)
+            self.ctx.activate(self)
             self.submit(self.step)
+
+    def start(self) -> None:
+        """The first episode (seed 0), before any other panel uses the env."""
+        self.submit(self.reset, 0).result(timeout=60)
 
     # --- worker-thread work ----------------------------------------------------------------------
     def reset(self, seed: int) -> None:
         """Reset the env with ``seed`` and restart the expert (worker thread)."""
-        env = self.app.env
+        env = self.ctx.env
         env.reset(seed=seed)
         self.seed, self.t, self.success, self.success_steps = seed, 0, env.is_success(), 0
         try:
@@ -75,12 +79,12 @@ class SimulationPanel(PlayingPanel):
             self.expert_error = None
         except ConfigError as e:  # the task has no scripted expert: hold the pose instead
             self.expert, self.expert_error = None, str(e)
-        self.app.push_scene()
+        self.ctx.push_scene()
         self.refresh()
 
     def step(self) -> dict:
         """One control step of the expert, or of a hold action without one (worker thread)."""
-        env = self.app.env
+        env = self.ctx.env
         if self.expert is None and self.expert_error is None:
             self.reset(self.seed)
         action = self.expert.act(env) if self.expert is not None else env.current_action()
@@ -88,12 +92,12 @@ class SimulationPanel(PlayingPanel):
         self.t += 1
         self.success = bool(info["success"])
         self.success_steps = self.success_steps + 1 if self.success else 0
-        self.app.push_scene()
+        self.ctx.push_scene()
         self.refresh()
         return info
 
     def _tick(self) -> bool:
-        spec = self.app.env.spec
+        spec = self.ctx.env.spec
         if self.t >= spec.episode_length or self.success_steps >= spec.success_hold:
             self._set_play_label("Play")
             self.refresh()
@@ -104,15 +108,15 @@ class SimulationPanel(PlayingPanel):
     # --- control (any thread) --------------------------------------------------------------------
     def play(self) -> None:
         """Start (or continue) the rollout; a finished episode is reset first."""
-        self.app.activate(self)
-        spec = self.app.env.spec
+        self.ctx.activate(self)
+        spec = self.ctx.env.spec
         if self.t >= spec.episode_length or self.success_steps >= spec.success_hold:
             self.submit(self.reset, int(self.seed_input.value))
         self._start_playing()
 
     def refresh(self) -> None:
         """Redraw the status line from the current counters."""
-        spec = self.app.env.spec
+        spec = self.ctx.env.spec
         ok = "**yes**" if self.success else "no"
         if self.expert is not None:
             driver = f"scripted expert, phase `{self.expert.phase_name}`"
@@ -124,6 +128,3 @@ class SimulationPanel(PlayingPanel):
             f"Task `{spec.name}` · seed {self.seed}  \nStep **{self.t}** / {spec.episode_length}  \n"
             f"Success: {ok}  \nDriver: {driver}"
         )
-
-    def set_status(self, markdown: str) -> None:
-        self.status.content = markdown
