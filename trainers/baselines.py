@@ -25,7 +25,20 @@ import torch
 
 from fgo_studio.errors import ConfigError
 
-BASELINES = ("none", "lowpass4", "lowpass8", "ensemble")
+BASELINES = ("none", "lowpass2", "lowpass4", "lowpass8", "ensemble")
+"""Common baselines; any ``lowpass<f>`` with an integer cut-off ``1 <= f`` is accepted."""
+
+
+def check_baseline(name: str) -> str:
+    """Return ``name`` if it names a baseline (``none``, ``ensemble`` or ``lowpass<f>``), else raise."""
+    if name in ("none", "ensemble"):
+        return name
+    if isinstance(name, str) and name.startswith("lowpass"):
+        digits = name[len("lowpass"):]
+        if digits.isdigit() and int(digits) >= 1:
+            return name
+    raise ConfigError(f"unknown baseline {name!r}: expected 'none', 'ensemble' or 'lowpass<f>' with an integer "
+                      f"cut-off f >= 1 (for example {', '.join(BASELINES)})")
 
 
 @dataclass(frozen=True)
@@ -146,14 +159,11 @@ class TemporalEnsemble(Controller):
 
 def make_controller(policy: PolicyLike, baseline: str = "none", ensemble_m: float = 0.01) -> Controller:
     """Controller for ``baseline`` in :data:`BASELINES` (``none`` = the policy itself)."""
-    if baseline in ("none", "", None):
+    if baseline in ("", None):
+        baseline = "none"
+    check_baseline(baseline)
+    if baseline == "none":
         return ChunkController(policy)
-    if baseline.startswith("lowpass"):
-        try:
-            f = int(baseline[len("lowpass") :])
-        except ValueError:
-            raise ConfigError(f"unknown baseline {baseline!r}; available: {BASELINES}") from None
-        return ChunkController(LowPassPolicy(policy, f))
     if baseline == "ensemble":
         return TemporalEnsemble(policy, m=ensemble_m)
-    raise ConfigError(f"unknown baseline {baseline!r}; available: {BASELINES}")
+    return ChunkController(LowPassPolicy(policy, int(baseline[len("lowpass"):])))

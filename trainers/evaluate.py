@@ -94,7 +94,8 @@ class EvalConfig:
     episodes: int = 50
     seed: int = 0
     """Episode i uses seed + i, for every checkpoint."""
-    baseline: Literal["none", "lowpass4", "lowpass8", "ensemble"] = "none"
+    baseline: str = "none"
+    """'none', 'ensemble' (ACT temporal ensembling) or 'lowpass<f>' (post-hoc DCT low-pass, e.g. lowpass4)."""
     out: str = "results.json"
     task: str | None = None
     """Simulation task; default: the task recorded in the checkpoint's run config, else 'lift'."""
@@ -113,6 +114,9 @@ class EvalConfig:
             raise ConfigError(f"episodes must be >= 1, got {self.episodes=}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ConfigError(f"max_steps must be >= 1, got {self.max_steps=}")
+        from trainers.baselines import check_baseline
+
+        check_baseline(self.baseline)
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> "EvalConfig":
