@@ -87,7 +87,9 @@ def test_temporal_ensemble_forgets_chunks_that_no_longer_cover_the_step():
 
 def test_unknown_baseline_and_bad_cutoff():
     pol = ScriptedPolicy(noisy_chunk())
-    with pytest.raises(ConfigError, match="available"):
-        make_controller(pol, "lowpassX")
+    for bad in ("lowpassX", "lowpass0", "lowpass", "median"):
+        with pytest.raises(ConfigError, match="expected 'none', 'ensemble' or 'lowpass<f>'"):
+            make_controller(pol, bad)
+    assert isinstance(make_controller(pol, "lowpass2").policy, LowPassPolicy)
     with pytest.raises(ConfigError, match="cut-off"):
         LowPassPolicy(pol, 17)
