@@ -6,7 +6,9 @@ Safety, in the order a message meets it (docs/pose_stream.md):
    at a time, others observe (their messages are counted ``not_controller``) or are refused;
 2. per message: size limit, per-connection token-bucket rate limit, full validation
    (:mod:`recorders.sources.pose_protocol`), then jump rejection (a move larger than
-   ``jump_pos`` / ``jump_rot_deg`` since the previous message is rejected and disengages);
+   ``jump_pos`` / ``jump_rot_deg`` from the last accepted pose, while that pose is younger than
+   ``stale_after``, is rejected and disengages: a one-message tracking glitch costs only that
+   message, a real relocation is accepted once the old pose is stale);
 3. per control step (:meth:`PoseStreamSource.poll`): a stream silent for ``stale_after`` holds
    the pose and disengages, and re-engaging needs the grip pressed again; on engage the
    controller-to-target offset is captured, so the target starts where the robot is.
@@ -166,7 +168,7 @@ class PoseStreamSource(Source):
         self._lock = threading.Lock()
         self._stats = _Stats()
         self._latest: _Latest | None = None
-        self._ref: tuple[np.ndarray, np.ndarray, float] | None = None  # last pose seen (jump reference)
+        self._ref: tuple[np.ndarray, np.ndarray, float] | None = None  # last accepted pose (jump reference)
         self._buttons: dict[str, bool] = {}
         self._need_regrip = False
         self._engaged = False
@@ -338,8 +340,7 @@ class PoseStreamSource(Source):
         pos, R = to_robot(self._A, s.pos, s.R)
         fire: list[str] = []
         with self._lock:
-            ref = self._ref
-            self._ref = (pos, R, now)
+            ref = self._ref  # the last accepted pose; after stale_after it no longer vouches for anything
             if ref is not None and now - ref[2] <= self.config.stale_after:
                 dp = float(np.linalg.norm(pos - ref[0]))
                 da = float(np.degrees(np.linalg.norm(Rotation.from_matrix(R @ ref[1].T).as_rotvec())))
@@ -348,6 +349,7 @@ class PoseStreamSource(Source):
                     self._need_regrip = True  # a tracking glitch: hold until the grip is pressed again
                     return
             self._stats.accepted += 1
+            self._ref = (pos, R, now)
             self._latest = _Latest(pos, R, s.trigger, s.grip, now, s.t)
             if s.grip < self.config.grip_threshold:
                 self._need_regrip = False
