@@ -186,6 +186,10 @@ class Observation:
     """Flattened MuJoCo state of the last frame (the robot is shown there), if known."""
     eef_pos: np.ndarray | None = None
     """(3,) world end-effector position of the last frame [m], if known."""
+    task: str | None = None
+    """The task the state belongs to (a dataset's ``task`` attribute, or the env's task)."""
+    key: tuple = ()
+    """Identifies the observation for caching traces."""
 
     def batch(self) -> dict[str, np.ndarray]:
         """``{key: (1, To, *shape)}`` float32."""
@@ -212,7 +216,9 @@ def observation_from_dataset(path: str | os.PathLike, episode: int, frame: int, 
         g = sl.start + frame
         state = store.read(SIM_STATE_KEY, g, g + 1)[0] if SIM_STATE_KEY in store.keys() else None
         eef = store.read("agent_pos", g, g + 1)[0][:3] if "agent_pos" in store.keys() else None
-    return Observation(obs, f"{Path(path).name} episode {episode} frame {frame}", state=state, eef_pos=eef)
+        task = store.attrs.get("task")
+        key = ("dataset", *_file_key(path), store.n_steps, episode, frame, tuple(keys))
+    return Observation(obs, f"{Path(path).name} episode {episode} frame {frame}", state=state, eef_pos=eef, task=task, key=key)
 
 
 def observation_from_env(env: Any, keys: list[str], n_obs_steps: int, label: str) -> Observation:
@@ -223,7 +229,9 @@ def observation_from_env(env: Any, keys: list[str], n_obs_steps: int, label: str
         raise ObservationError(f"the simulator gives no observation keys {missing}; it gives {sorted(frame)} "
                                "(a point-cloud checkpoint needs a point-cloud scene)")
     obs = {k: np.repeat(np.asarray(frame[k])[None], n_obs_steps, axis=0) for k in keys}
-    return Observation(obs, label, state=np.asarray(env.get_state()).copy(), eef_pos=np.asarray(env.eef_pose()[0]).copy())
+    state = np.asarray(env.get_state()).copy()
+    key = ("sim", env.spec.name, hash(state.tobytes()), n_obs_steps, tuple(keys))
+    return Observation(obs, label, state=state, eef_pos=np.asarray(env.eef_pose()[0]).copy(), task=env.spec.name, key=key)
 
 
 # ---------------------------------------------------------------------------------- traces
@@ -248,6 +256,8 @@ class PolicyTrace:
     n_obs_steps: int
     n_action_steps: int
     f_base: int
+    config: Any = None
+    """The policy's :class:`~fgo_studio.config.PolicyConfig`."""
     timesteps: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     cutoffs: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     weights: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float64))
@@ -300,7 +310,7 @@ def _policy_trace(name: str, label: str, policy: Any, trace: Any, seconds: float
     return PolicyTrace(name=name, label=label, trace=trace, normalised=norm, action=act,
                        final_action=np.asarray(trace.final_action[0], np.float32),
                        final_normalised=np.asarray(trace.final_normalized[0], np.float32), seconds=seconds,
-                       n_obs_steps=cfg.n_obs_steps, n_action_steps=cfg.n_action_steps, f_base=cfg.guidance.f_base,
+                       n_obs_steps=cfg.n_obs_steps, n_action_steps=cfg.n_action_steps, f_base=cfg.guidance.f_base, config=cfg,
                        timesteps=np.asarray(trace.timesteps, np.int64), cutoffs=np.asarray(trace.cutoffs, np.int64),
                        weights=np.asarray(trace.weights, np.float64))
 

@@ -6,13 +6,15 @@ to (see :class:`~viewers.panels.base.Panel`). A new tab is one new file here plu
 """
 
 from viewers.panels.base import Panel, PlayingPanel
+from viewers.panels.inspect import InspectPanel
 from viewers.panels.replay import ReplayPanel
 from viewers.panels.simulation import SimulationPanel
 
 PANELS: list[type[Panel]] = [
     SimulationPanel,
     ReplayPanel,
+    InspectPanel,
 ]
 """Panel classes in tab order."""
 
-__all__ = ["PANELS", "Panel", "PlayingPanel", "ReplayPanel", "SimulationPanel"]
+__all__ = ["PANELS", "InspectPanel", "Panel", "PlayingPanel", "ReplayPanel", "SimulationPanel"]
