@@ -68,6 +68,7 @@ class StudioApp:
         from trainers.jobs import JobManager
         from viewers.context import StudioContext
         from viewers.panels import PANELS
+        from viewers.scene_colors import scene_model
         from viewers.worker import Worker
 
         self.env = env if env is not None else make_env(task, obs_mode="lowdim", seed=0)
@@ -78,7 +79,8 @@ class StudioApp:
         self._scene_lock = threading.Lock()
         try:
             self.server.gui.configure_theme(control_width="medium")
-            self.scene = ViserMujocoScene(self.server, self.env.raw.sim.model._model, num_envs=1)
+            # a copy of the model whose textured boxes carry their texture's colour (viewers.scene_colors)
+            self.scene = ViserMujocoScene(self.server, scene_model(self.env.raw.sim.model._model), num_envs=1)
             self._show_only_visual_geoms()
             self.server.initial_camera.position = CAMERA_POSITION
             self.server.initial_camera.look_at = CAMERA_LOOK_AT
