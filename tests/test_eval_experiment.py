@@ -1,24 +1,68 @@
 """The smoothness experiment end to end on a tiny budget (real generation, training, evaluation)."""
 
 import json
+import os
 
+import numpy as np
 import pytest
 
-from trainers.experiment import SmoothnessArgs, run_smoothness
+from trainers.experiment import SmoothnessArgs, run_seeds, run_smoothness
 
 
 @pytest.mark.slow
 def test_smoothness_experiment_smoke(tmp_path):
+    from PIL import Image
+
     args = SmoothnessArgs(out=str(tmp_path / "exp"), demos=2, train_steps=2, episodes=2, max_steps=16, batch_size=4,
-                          threads=1, device="cpu")
+                          threads=1, device="cpu", lowpass=(2, 8), parallel=1)
     res = run_smoothness(args)
-    assert [r["method"] for r in res["rows"]] == ["DP3", "DP3 + low-pass (f=4)", "FGO"]
+    assert [r["method"] for r in res["rows"]] == [
+        "DP3", "DP3 + low-pass (f=2)", "DP3 + low-pass (f=8)", "DP3 + temporal ensemble", "FGO"]
     md = (tmp_path / "exp" / "results.md").read_text()
-    assert "obs **lowdim**" in md and "| FGO |" in md
+    assert "obs **lowdim**" in md and "| FGO |" in md and md.startswith("# Smoothness experiment")
     saved = json.loads((tmp_path / "exp" / "results.json").read_text())
     ev = saved["evaluations"]
-    assert [ev[k]["checkpoints"][0]["policy"] for k in ("dp3", "fgo", "lowpass")] == ["dp3", "fgo", "dp3"]
-    seeds = [[e["seed"] for e in ev[k]["checkpoints"][0]["episodes"]] for k in ("dp3", "fgo", "lowpass")]
-    assert seeds == [[0, 1], [0, 1], [0, 1]]  # the same seeds for every method
-    lp = ev["lowpass"]["checkpoints"][0]["aggregate"]["atv"]["mean"]
-    assert lp < ev["dp3"]["checkpoints"][0]["aggregate"]["atv"]["mean"]  # post-hoc low-pass smooths DP3
+    keys = ("dp3", "dp3_lowpass2", "dp3_lowpass8", "dp3_ensemble", "fgo")
+    assert [ev[k]["checkpoints"][0]["policy"] for k in keys] == ["dp3", "dp3", "dp3", "dp3", "fgo"]
+    assert [ev[k]["baseline"] for k in keys] == ["none", "lowpass2", "lowpass8", "ensemble", "none"]
+    seeds = [[e["seed"] for e in ev[k]["checkpoints"][0]["episodes"]] for k in keys]
+    assert seeds == [[0, 1]] * 5  # the same seeds for every method
+    atv = {k: ev[k]["checkpoints"][0]["aggregate"]["atv"]["mean"] for k in keys}
+    assert atv["dp3_lowpass2"] < atv["dp3_lowpass8"] < atv["dp3"]  # a lower cut-off smooths more
+    for png in ("success_vs_jerk.png", "val_loss.png"):
+        img = np.asarray(Image.open(tmp_path / "exp" / png).convert("L"), dtype=float)
+        assert img.shape[0] > 200 and img.std() > 10, png  # a drawn figure, not a blank canvas
+    assert [p["method"] for p in saved["points"]] == [r["method"] for r in res["rows"]]
+
+    # Running again on the same folder keeps every finished evaluation (resume, no recompute).
+    stamps = {k: os.stat(tmp_path / "exp" / "eval" / f"{k}.json").st_mtime_ns for k in keys}
+    again = run_smoothness(args)
+    assert {k: os.stat(tmp_path / "exp" / "eval" / f"{k}.json").st_mtime_ns for k in keys} == stamps
+    assert again["rows"] == res["rows"]
+    assert "eval 0 of 5 methods" in again["timings_s"]
+
+
+@pytest.mark.slow
+def test_smoothness_over_seeds_reports_mean_and_std(tmp_path):
+    args = SmoothnessArgs(out=str(tmp_path / "exp"), demos=2, train_steps=2, episodes=2, max_steps=12, batch_size=4,
+                          threads=1, device="cpu", lowpass=(4,), ensemble=False, parallel=1, seeds=(3, 4))
+    out = run_seeds(args)
+    assert [p["method"] for p in out["points"]] == ["DP3", "DP3 + low-pass (f=4)", "FGO"]
+    per = {s: json.loads((tmp_path / "exp" / f"seed_{s}" / "results.json").read_text()) for s in (3, 4)}
+    for i, p in enumerate(out["points"]):
+        jerks = [per[s]["points"][i]["jerk_mean"] for s in (3, 4)]
+        assert p["jerk_mean"] == pytest.approx(np.mean(jerks)) and p["jerk_std"] == pytest.approx(np.std(jerks, ddof=1))
+    seeds_used = [per[s]["evaluations"]["fgo"]["seeds"] for s in (3, 4)]
+    assert seeds_used == [[3, 4], [4, 5]]
+    assert "mean ± std over seeds" in (tmp_path / "exp" / "results.md").read_text()
+
+
+def test_bad_experiment_arguments_name_what_was_expected():
+    from fgo_studio.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="--lowpass cut-off must be an integer >= 1"):
+        SmoothnessArgs(lowpass=(0, 4))
+    with pytest.raises(ConfigError, match="must not repeat"):
+        SmoothnessArgs(seeds=(1, 1))
+    with pytest.raises(ConfigError, match="episodes must be >= 1"):
+        SmoothnessArgs(episodes=0)

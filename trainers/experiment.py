@@ -1,22 +1,31 @@
-"""``fgo-studio experiment smoothness``: DP3 vs FGO (and a post-hoc low-pass) on noisy Lift demos.
+"""``fgo-studio experiment smoothness``: DP3 vs FGO against post-hoc smoothing, on one task.
 
-Steps, each resumable (running the command again on the same ``--out`` continues):
+Steps, each resumable (running the command again on the same ``--out`` continues where it
+stopped: the dataset resumes, trainings resume from ``latest.pt``, finished evaluations are kept):
 
-1. generate ``--demos`` Lift demonstrations with the scripted expert and the human-likeness
-   noise model (``fgo_studio.data.generate.generate_dataset``) into ``DIR/data/``;
+1. generate ``--demos`` demonstrations of ``--task`` with the scripted expert and the
+   human-likeness noise model (``fgo_studio.data.generate.generate_dataset``) into ``DIR/data/``;
 2. train DP3 and FGO with the same preset, budget, batch and seed into ``DIR/runs/{dp3,fgo}``;
-3. evaluate DP3, DP3 + low-pass (``f = --lowpass``) and FGO on the same ``--episodes`` seeds
-   (latest checkpoint, EMA weights) into ``DIR/eval/``;
-4. print the paper-style table (success rate, ATV, JerkRMS, latency; the obs mode that ran) and
-   write it to ``DIR/results.md`` and ``DIR/results.json``.
+3. evaluate DP3, FGO, DP3 + post-hoc low-pass at every cut-off of ``--lowpass`` and DP3 + temporal
+   ensembling on the same ``--episodes`` seeds (latest checkpoint, EMA weights) into ``DIR/eval/``;
+4. print the paper-style table (success rate, ATV, JerkRMS, latency), write it to
+   ``DIR/results.md`` / ``DIR/results.json``, and draw ``DIR/success_vs_jerk.png`` (the
+   trade-off: success against JerkRMS per method) and ``DIR/val_loss.png`` (convergence).
+
+``--seeds 0 1 2`` runs the whole experiment once per seed under ``DIR/seed_<s>/`` and adds the
+mean ± std over seeds (``DIR/results.md``, ``DIR/success_vs_jerk.png``). ``--background``
+submits the same command as a job (``trainers.jobs``, folder under ``--jobs-root``) and returns;
+``fgo-studio jobs list`` follows it and a resumed job continues where it stopped.
 
 The defaults are sized for a 2-core CPU with ``--obs lowdim`` (see the README for timings).
 """
 
 from __future__ import annotations
 
+import math
+import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Literal
 
@@ -25,10 +34,12 @@ import tyro
 
 @dataclass(frozen=True)
 class SmoothnessArgs:
-    """Train DP3 and FGO on noisy Lift demonstrations and compare success and smoothness."""
+    """Train DP3 and FGO on noisy demonstrations and compare success and smoothness with post-hoc smoothing."""
 
     out: str = "runs/smoothness"
-    """Experiment folder (data/, runs/, eval/, results.md, results.json)."""
+    """Experiment folder (data/, runs/, eval/, results.md, results.json, *.png)."""
+    task: Literal["lift", "can", "stack", "square"] = "lift"
+    """Simulation task; can and square need precision, lift does not."""
     obs: Literal["lowdim", "pointcloud"] = "lowdim"
     episodes: int = 50
     """Evaluation episodes (seeds seed .. seed+episodes-1, the same for every method)."""
@@ -41,17 +52,36 @@ class SmoothnessArgs:
     preset: Literal["cpu-small", "paper"] = "cpu-small"
     seed: int = 0
     """Seed of the demonstrations, of both trainings and of the evaluation episodes."""
-    lowpass: int = 4
-    """Cut-off of the post-hoc low-pass baseline applied to DP3's chunks."""
+    seeds: tuple[int, ...] = ()
+    """Run once per seed (under DIR/seed_<s>) and report the mean ± std over seeds; overrides --seed."""
+    lowpass: tuple[int, ...] = (2, 4, 8)
+    """Cut-offs of the post-hoc low-pass baselines applied to DP3's chunks (one evaluation each)."""
+    ensemble: bool = True
+    """Also evaluate DP3 with ACT-style temporal ensembling."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     threads: int | None = 1
     """torch CPU threads. 1 by default: on a 2-core CPU shared with the simulator (or with other
     processes) two threads were measured to be many times slower (oversubscription); None = torch's default."""
     max_steps: int | None = None
-    """Cap on control steps per evaluation episode (default: the task's 200)."""
+    """Cap on control steps per evaluation episode (default: the task's episode length)."""
     parallel: int = 2
-    """Processes for the two trainings and the three evaluations (each uses ``threads`` torch
+    """Processes for the two trainings and the evaluations (each uses ``threads`` torch
     threads); 2 keeps both cores of a 2-core CPU busy. 1 runs everything in this process."""
+    background: bool = False
+    """Submit this command as a background job and return at once (see 'fgo-studio jobs list')."""
+    jobs_root: str = "runs"
+    """Job folder root for --background."""
+
+    def __post_init__(self) -> None:
+        from fgo_studio.errors import ConfigError
+
+        for name in ("episodes", "demos", "train_steps", "batch_size", "parallel"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if any(f < 1 for f in self.lowpass):
+            raise ConfigError(f"every --lowpass cut-off must be an integer >= 1, got {self.lowpass}")
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ConfigError(f"--seeds must not repeat a seed, got {self.seeds}")
 
 
 def _phase(name: str, t0: float, timings: dict[str, float]) -> None:
@@ -83,10 +113,53 @@ def _map(fn, items: list, parallel: int) -> list:
         return list(pool.map(fn, items))
 
 
+def _method_evals(args: SmoothnessArgs) -> list[tuple[str, str, str]]:
+    """``(key, label, baseline)`` of every evaluation, in table order; the policy is the key's prefix."""
+    out = [("dp3", "DP3", "none")]
+    out += [(f"dp3_lowpass{f}", f"DP3 + low-pass (f={f})", f"lowpass{f}") for f in sorted(args.lowpass)]
+    if args.ensemble:
+        out.append(("dp3_ensemble", "DP3 + temporal ensemble", "ensemble"))
+    out.append(("fgo", "FGO", "none"))
+    return out
+
+
+def _finished_eval(path: Path, cfg) -> dict | None:
+    """The results at ``path`` if they answer exactly ``cfg`` (same checkpoint, seeds, baseline)."""
+    from trainers.run_folder import read_json
+
+    if not path.exists():
+        return None
+    try:
+        r = read_json(path)
+    except Exception:  # noqa: BLE001 - a damaged file is recomputed
+        return None
+    seeds = list(range(cfg.seed, cfg.seed + cfg.episodes))
+    same = (r.get("seeds") == seeds and r.get("baseline") == cfg.baseline
+            and [Path(c["checkpoint"]).resolve() for c in r.get("checkpoints", [])] == [Path(c).resolve() for c in cfg.checkpoints]
+            and r.get("max_steps", cfg.max_steps) == cfg.max_steps)
+    return r if same else None
+
+
+def _point(label: str, agg: dict) -> dict:
+    return {"method": label, "success_mean": agg["success_rate"]["mean"], "success_std": agg["success_rate"]["std"],
+            "jerk_mean": agg["jerk_rms"]["mean"], "jerk_std": agg["jerk_rms"]["std"]}
+
+
+def _val_curves(root: Path) -> dict[str, tuple[list[int], list[float]]]:
+    from trainers.run_folder import read_events
+
+    curves = {}
+    for name in ("dp3", "fgo"):
+        evs = read_events(root / "runs" / name / "events.jsonl", "val") if (root / "runs" / name / "events.jsonl").exists() else []
+        curves[name.upper()] = ([int(e["step"]) for e in evs], [float(e["val_loss"]) for e in evs])
+    return curves
+
+
 def run_smoothness(args: SmoothnessArgs) -> dict:
-    """Run the whole experiment; returns the results dict also written to ``DIR/results.json``."""
+    """Run the whole experiment for ``args.seed``; returns the results also written to ``DIR/results.json``."""
     from fgo_studio.data.generate import generate_dataset
     from trainers.evaluate import EvalConfig, format_table, results_rows
+    from trainers.experiment_plots import plot_tradeoff, plot_val_loss
     from trainers.run_folder import write_json_atomic
     from trainers.train_config import TrainConfig
 
@@ -95,8 +168,8 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
     timings: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    data = root / "data" / f"lift_{args.noise}_{args.obs}.zarr"
-    gen = generate_dataset("lift", args.demos, noise=args.noise, seed=args.seed, out=data, obs_mode=args.obs, progress=True)
+    data = root / "data" / f"{args.task}_{args.noise}_{args.obs}.zarr"
+    gen = generate_dataset(args.task, args.demos, noise=args.noise, seed=args.seed, out=data, obs_mode=args.obs, progress=True)
     _phase("generate", t0, timings)
 
     t0 = time.perf_counter()
@@ -104,44 +177,48 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
     cfgs = [TrainConfig(dataset=str(data), out=str(root / "runs" / name), policy=name, preset=args.preset, obs=args.obs,
                         steps=args.train_steps, batch_size=args.batch_size, seed=args.seed, device=args.device,
                         threads=args.threads, resume=True, ckpt_every=max(1, args.train_steps // 4),
-                        val_every=max(1, args.train_steps // 10)) for name in names]
+                        val_every=max(1, args.train_steps // 20)) for name in names]
     ckpts = dict(zip(names, _map(_train_one, cfgs, args.parallel)))
     _phase("train dp3 + fgo", t0, timings)
 
-    common = dict(episodes=args.episodes, seed=args.seed, device=args.device, threads=args.threads, max_steps=args.max_steps)
+    common = dict(episodes=args.episodes, seed=args.seed, device=args.device, threads=args.threads, max_steps=args.max_steps,
+                  task=args.task)
     t0 = time.perf_counter()
     # Every evaluation uses the same seeds seed..seed+episodes-1, so splitting them over processes
-    # keeps the comparison paired.
-    eval_cfgs = [
-        EvalConfig(checkpoints=(ckpts["dp3"],), out=str(root / "eval" / "dp3.json"), **common),
-        EvalConfig(checkpoints=(ckpts["fgo"],), out=str(root / "eval" / "fgo.json"), **common),
-        EvalConfig(checkpoints=(ckpts["dp3"],), baseline=f"lowpass{args.lowpass}",
-                   out=str(root / "eval" / f"dp3_lowpass{args.lowpass}.json"), **common),
-    ]
-    e_dp3, e_fgo, e_low = _map(_eval_one, eval_cfgs, args.parallel)
-    evals = {"dp3": e_dp3, "fgo": e_fgo, "lowpass": e_low}
-    _phase("eval dp3, fgo, dp3 + low-pass", t0, timings)
+    # keeps the comparison paired. Finished evaluations of the same question are kept (resume).
+    methods = _method_evals(args)
+    eval_cfgs = {key: EvalConfig(checkpoints=(ckpts[key.split("_")[0]],), baseline=baseline,
+                                 out=str(root / "eval" / f"{key}.json"), **common) for key, _, baseline in methods}
+    evals = {key: _finished_eval(Path(c.out), c) for key, c in eval_cfgs.items()}
+    todo = [key for key, r in evals.items() if r is None]
+    for key, r in zip(todo, _map(_eval_one, [eval_cfgs[k] for k in todo], args.parallel)):
+        evals[key] = r
+    _phase(f"eval {len(todo)} of {len(methods)} methods", t0, timings)
 
-    by = {"dp3": e_dp3["checkpoints"][0], "fgo": e_fgo["checkpoints"][0]}
-    rows = [results_rows(e_dp3, "DP3")[0],
-            results_rows(e_low, f"DP3 + low-pass (f={args.lowpass})")[0],
-            results_rows(e_fgo, "FGO")[0]]
-    j_dp3 = by["dp3"]["aggregate"]["jerk_rms"]["mean"]
-    j_fgo = by["fgo"]["aggregate"]["jerk_rms"]["mean"]
+    rows = [results_rows(evals[key], label)[0] for key, label, _ in methods]
+    aggs = {key: evals[key]["checkpoints"][0]["aggregate"] for key, _, _ in methods}
+    j_dp3, j_fgo = aggs["dp3"]["jerk_rms"]["mean"], aggs["fgo"]["jerk_rms"]["mean"]
     jerk_change = 100.0 * (j_fgo - j_dp3) / j_dp3 if j_dp3 else float("nan")
-    header = (f"Lift, obs **{args.obs}**, {args.demos} demonstrations (noise: {args.noise}), {args.train_steps} training steps "
-              f"per policy (preset {args.preset}, batch {args.batch_size}, seed {args.seed}), {args.episodes} evaluation "
-              f"episodes on the same seeds {args.seed}..{args.seed + args.episodes - 1}, latest checkpoint (EMA).")
+    header = (f"{args.task.capitalize()}, obs **{args.obs}**, {args.demos} demonstrations (noise: {args.noise}), "
+              f"{args.train_steps} training steps per policy (preset {args.preset}, batch {args.batch_size}, seed {args.seed}), "
+              f"{args.episodes} evaluation episodes on the same seeds {args.seed}..{args.seed + args.episodes - 1}, "
+              "latest checkpoint (EMA).")
+    title = f"{args.task}, {args.obs}, {args.demos} demos, {args.train_steps} steps, {args.episodes} episodes, seed {args.seed}"
+    points = [_point(label, aggs[key]) for key, label, _ in methods]
+    plot_tradeoff(points, root / "success_vs_jerk.png", title)
+    curves = _val_curves(root)
+    plot_val_loss(curves, root / "val_loss.png", title)
     table = format_table(rows)
     md = "\n".join([
         "# Smoothness experiment", "", header, "", table, "",
         f"FGO vs DP3 JerkRMS: {jerk_change:+.1f}% (paper, Can: −20%).",
         "ATV in action units per control step over the first 32 executed commands; JerkRMS in rad/s³ from the "
         "joint positions over the first 32 control steps (Δt = 1/20 s); latency in ms per chunk inference.",
+        "", "Figures: success_vs_jerk.png (trade-off), val_loss.png (validation loss per step).",
         "", "Phase times (min): " + ", ".join(f"{k} {v / 60:.1f}" for k, v in timings.items()), "",
     ])
-    results = {"args": asdict(args), "dataset": gen, "checkpoints": ckpts, "rows": rows, "jerk_change_percent": jerk_change,
-               "timings_s": timings, "evaluations": {k: v for k, v in evals.items()}}
+    results = {"args": asdict(args), "dataset": gen, "checkpoints": ckpts, "rows": rows, "points": points,
+               "jerk_change_percent": jerk_change, "timings_s": timings, "val_loss": curves, "evaluations": evals}
     write_json_atomic(root / "results.json", results)
     tmp = root / ".results.md.tmp"
     tmp.write_text(md)
@@ -149,13 +226,76 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
     print(header)
     print(table)
     print(f"FGO vs DP3 JerkRMS: {jerk_change:+.1f}%")
-    print(f"wrote {root / 'results.md'} and {root / 'results.json'}")
+    print(f"wrote {root / 'results.md'}, {root / 'results.json'}, {root / 'success_vs_jerk.png'}, {root / 'val_loss.png'}")
     return results
+
+
+def _mean_std(xs: list[float]) -> tuple[float, float]:
+    m = sum(xs) / len(xs)
+    return m, (math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1)) if len(xs) > 1 else 0.0)
+
+
+def run_seeds(args: SmoothnessArgs) -> dict:
+    """Run :func:`run_smoothness` once per seed of ``args.seeds`` and aggregate over the seeds.
+
+    Per method, the per-seed means of success and JerkRMS are averaged; ± is their standard
+    deviation over seeds (not over episodes).
+    """
+    from trainers.experiment_plots import plot_tradeoff
+    from trainers.run_folder import write_json_atomic
+
+    root = Path(args.out)
+    per_seed = {}
+    t0 = time.perf_counter()
+    for s in args.seeds:
+        per_seed[s] = run_smoothness(replace(args, seed=s, seeds=(), out=str(root / f"seed_{s}")))
+    wall = time.perf_counter() - t0
+    methods = [p["method"] for p in per_seed[args.seeds[0]]["points"]]
+    points, lines = [], ["| method | success (%) | JerkRMS (rad/s³) | per seed: success / JerkRMS |", "|---|---|---|---|"]
+    for i, m in enumerate(methods):
+        succ = [per_seed[s]["points"][i]["success_mean"] for s in args.seeds]
+        jerk = [per_seed[s]["points"][i]["jerk_mean"] for s in args.seeds]
+        (sm, ss), (jm, js) = _mean_std(succ), _mean_std(jerk)
+        points.append({"method": m, "success_mean": sm, "success_std": ss, "jerk_mean": jm, "jerk_std": js})
+        each = "; ".join(f"{100 * a:.0f} / {b:.1f}" for a, b in zip(succ, jerk))
+        lines.append(f"| {m} | {100 * sm:.1f} ± {100 * ss:.1f} | {jm:.2f} ± {js:.2f} | {each} |")
+    title = (f"{args.task}, {args.obs}, {args.demos} demos, {args.train_steps} steps, {args.episodes} episodes, "
+             f"seeds {', '.join(map(str, args.seeds))} (mean ± std over seeds)")
+    plot_tradeoff(points, root / "success_vs_jerk.png", title)
+    md = "\n".join(["# Smoothness experiment over seeds", "", title, "", *lines, "",
+                     f"Wall time: {wall / 60:.1f} min for {len(args.seeds)} seeds.", ""])
+    out = {"args": asdict(args), "points": points, "wall_s": wall, "per_seed": {str(s): r["rows"] for s, r in per_seed.items()}}
+    write_json_atomic(root / "results.json", out)
+    tmp = root / ".results.md.tmp"
+    tmp.write_text(md)
+    tmp.replace(root / "results.md")
+    print(md)
+    return out
+
+
+def submit_background(args: SmoothnessArgs, argv: list[str]) -> str:
+    """Submit ``fgo-studio experiment smoothness ARGV`` (without --background) as a job; returns its id."""
+    from trainers.jobs import JobManager
+
+    rest = [a for a in argv if a not in ("--background", "--no-background")]
+    out = str(Path(args.out).resolve())
+    rest = [*rest, "--out", out]  # the job runs in its own folder: make --out absolute
+    jm = JobManager(args.jobs_root)
+    rec = jm.submit("command", {"argv": [sys.executable, "-m", "fgo_studio.cli", "experiment", "smoothness", *rest]},
+                    name=f"smoothness-{args.task}-{args.obs}")
+    return rec.id
 
 
 def main(argv: list[str], prog: str) -> int:
     args = tyro.cli(SmoothnessArgs, args=argv, prog=prog)
-    run_smoothness(args)
+    if args.background:
+        job = submit_background(args, argv)
+        print(f"submitted job {job!r} under {args.jobs_root}; follow it with 'fgo-studio jobs list --root {args.jobs_root}'")
+        return 0
+    if args.seeds:
+        run_seeds(args)
+    else:
+        run_smoothness(args)
     return 0
 
 

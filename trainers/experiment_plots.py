@@ -1,0 +1,77 @@
+"""Figures of the smoothness experiment (PNG, matplotlib's Agg backend, written atomically).
+
+- :func:`plot_tradeoff`: success rate against JerkRMS, one point per method with ± std error
+  bars, so a reader sees where FGO sits among the post-hoc cut-offs.
+- :func:`plot_val_loss`: the validation-loss curves of the trainings (from ``events.jsonl``), so a
+  reader can judge convergence when the budget is smaller than the paper's.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Sequence
+
+
+def _save(fig: Any, path: str | os.PathLike) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    fig.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
+    os.replace(tmp, path)
+    return path
+
+
+def plot_tradeoff(points: Sequence[dict[str, Any]], path: str | os.PathLike, title: str) -> Path:
+    """Success (%) against JerkRMS (rad/s³) per method.
+
+    Args:
+        points: ``{"method", "success_mean", "success_std", "jerk_mean", "jerk_std"}`` per method;
+            success in [0, 1].
+        path: PNG to write.
+        title: figure title (task, observations, budget).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for i, p in enumerate(points):
+        colour = "#d62728" if p["method"] == "FGO" else ("#1f77b4" if p["method"] == "DP3" else f"C{2 + i % 7}")
+        ax.errorbar(p["jerk_mean"], 100 * p["success_mean"], xerr=p["jerk_std"], yerr=100 * p["success_std"],
+                    fmt="o", color=colour, capsize=3, markersize=8 if p["method"] == "FGO" else 6)
+        ax.annotate(p["method"], (p["jerk_mean"], 100 * p["success_mean"]), textcoords="offset points",
+                    xytext=(6, 6), fontsize=9, color=colour)
+    ax.set_xlabel("JerkRMS (rad/s³), lower is smoother")
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(-5, 105)
+    ax.grid(alpha=0.3)
+    ax.set_title(title, fontsize=9)
+    try:
+        return _save(fig, path)
+    finally:
+        plt.close(fig)
+
+
+def plot_val_loss(curves: dict[str, tuple[list[int], list[float]]], path: str | os.PathLike, title: str) -> Path:
+    """Validation loss against training step, one line per run (``{name: (steps, losses)}``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for name, (steps, losses) in curves.items():
+        if steps:
+            ax.plot(steps, losses, marker="o", markersize=3, label=name)
+    ax.set_xlabel("training step")
+    ax.set_ylabel("validation loss (EMA weights)")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend()
+    ax.set_title(title, fontsize=9)
+    try:
+        return _save(fig, path)
+    finally:
+        plt.close(fig)
