@@ -1,5 +1,5 @@
 """CLI commands of the data layer: ``generate``, ``dataset info``, ``dataset render``,
-``dataset import-robosuite``, ``dataset migrate``, ``dataset adopt`` (entry points in ``pyproject.toml``).
+``dataset import-robosuite``, ``dataset migrate``, ``dataset adopt``, ``dataset export-dp3`` (entry points in ``pyproject.toml``).
 
 Each is ``main(argv, prog) -> int`` with a frozen dataclass parsed by tyro; heavy modules are
 imported inside. Bad input raises ``DatasetError``/``ConfigError``, which the front door prints
@@ -90,6 +90,25 @@ class MigrateConfig:
 
 
 @dataclass(frozen=True)
+class ExportDP3Config:
+    """Write a dataset in DP3's key names: point_cloud, state (= proprioception), action, meta/episode_ends."""
+
+    src: tyro.conf.Positional[str]
+    """Dataset folder to read."""
+    dst: tyro.conf.Positional[str]
+    """DP3 zarr folder to create."""
+    camera: str = ""
+    """Export only this camera's cloud (default: the only one, or all merged)."""
+    merge_cameras: bool = False
+    """Concatenate every camera's cloud into one (the default when there are several)."""
+    points: int = 0
+    """Points per frame after farthest-point sampling (0 = keep all)."""
+    with_rgb: bool = False
+    """Write xyz + colour (T, N, 6); needs colour in the source (clouds rendered from depth have none)."""
+    progress: bool = True
+
+
+@dataclass(frozen=True)
 class AdoptConfig:
     """Commit episodes another writer (e.g. DP3's ReplayBuffer.add_episode) appended beyond the commit point."""
 
@@ -109,7 +128,7 @@ def describe(path: str) -> dict:
         keys[k] = {"shape": list(shape), "dtype": str(dtype)}
     a = s.attrs
     return {
-        "path": path, "task": a.get("task"), "source": a.get("source"), "noise": a.get("noise", {}).get("kind"),
+        "path": path, "format": s.format, "task": a.get("task"), "source": a.get("source"), "noise": a.get("noise", {}).get("kind"),
         "control_rate": a.get("control_rate"), "action_space": a.get("action_space"),
         "schema_version": a.get("schema_version"), "n_episodes": s.n_episodes, "n_steps": s.n_steps,
         "episode_length": {"min": int(lengths.min()) if len(lengths) else 0, "max": int(lengths.max()) if len(lengths) else 0,
@@ -121,7 +140,7 @@ def describe(path: str) -> dict:
 def info_main(argv: list[str], prog: str) -> int:
     cfg = tyro.cli(InfoConfig, args=argv, prog=prog)
     d = describe(cfg.path)
-    rows = [("path", d["path"]), ("task", d["task"]), ("source", d["source"]), ("noise", d["noise"]),
+    rows = [("path", d["path"]), ("format", d["format"] + (" (read-only; no simulator state)" if d["format"] == "dp3" else "")), ("task", d["task"]), ("source", d["source"]), ("noise", d["noise"]),
             ("control rate [Hz]", d["control_rate"]), ("action space", d["action_space"]),
             ("schema version", d["schema_version"]), ("episodes", d["n_episodes"]), ("steps", d["n_steps"]),
             ("episode length min/mean/max", f"{d['episode_length']['min']} / {d['episode_length']['mean']:.1f} / {d['episode_length']['max']}")]
@@ -167,6 +186,19 @@ def migrate_main(argv: list[str], prog: str) -> int:
         print(f"{cfg.path}: already schema {r['to']}" + (" (finished an interrupted migration)" if r["changed"] else ""))
     else:
         print(f"{cfg.path}: migrated schema {r['from']} -> {r['to']} (MuJoCo state 'state' -> 'sim_state')")
+    return 0
+
+
+def export_dp3_main(argv: list[str], prog: str) -> int:
+    cfg = tyro.cli(ExportDP3Config, args=argv, prog=prog)
+    from fgo_studio.data.export_dp3 import export_dp3
+
+    r = export_dp3(cfg.src, cfg.dst, camera=cfg.camera or None, merge_cameras=cfg.merge_cameras,
+                   n_points=cfg.points, with_rgb=cfg.with_rgb, progress=cfg.progress)
+    print(f"{r['path']}: {r['n_episodes']} episodes, {r['n_steps']} steps; point_cloud {tuple(r['point_cloud'])}, "
+          f"state {tuple(r['state_dim'])} (from agent_pos), action {tuple(r['action_dim'])}")
+    print(r["note"])
+    print("dropped: " + (", ".join(r["dropped"]) or "nothing"))
     return 0
 
 

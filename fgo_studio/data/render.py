@@ -14,7 +14,7 @@ from typing import Callable, Literal, Sequence
 import numpy as np
 
 from fgo_studio.errors import DatasetError
-from fgo_studio.data.schema import SIM_STATE_KEY
+from fgo_studio.data.schema import NO_SIM_STATE, SIM_STATE_KEY
 from fgo_studio.data.store import ReplayStore
 
 RenderMode = Literal["pointcloud", "lowdim"]
@@ -88,6 +88,9 @@ def render_dataset(
     from fgo_studio.errors import ConfigError, ObservationError
     from fgo_studio.data.sim_env import MODEL_SEED, make_dataset_env
 
+    probe = ReplayStore.open(path, mode="r")
+    if SIM_STATE_KEY not in probe.keys():
+        raise DatasetError(NO_SIM_STATE.format(what="'dataset render'", path=repr(path)))
     with ReplayStore.open(path, mode="a") as store:
         spec = render_spec(store.attrs["task"], cameras, n_points, camera_size)
         if store.n_episodes == 0:

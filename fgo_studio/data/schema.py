@@ -29,6 +29,16 @@ READABLE_SCHEMAS = (1, 2)
 SIM_STATE_KEY = "sim_state"
 """Dataset key of the flattened MuJoCo state (``env.sim.get_state().flatten()``), float64 (T, S)."""
 
+DP3_TASK = "dp3"
+"""The ``task`` a DP3-layout zarr shows: it has no simulator state and no FGO Studio task."""
+
+NO_SIM_STATE = (
+    "{what} needs a simulator state, and {path} has none: it is a DP3-layout dataset (point clouds, "
+    "proprioception and actions only, no 'sim_state'); training and replaying its point clouds work, "
+    "evaluation and rendering need a dataset recorded in FGO Studio's simulator"
+)
+"""The message for a feature that needs ``sim_state`` on a dataset without it (``.format(what=, path=)``)."""
+
 LEGACY_SIM_STATE_KEY = "state"
 """Where schema 1 stored the MuJoCo state. In DP3's layout ``state`` means proprioception."""
 

@@ -24,8 +24,12 @@ def make_dataset_env(spec, obs_mode: str = "lowdim", model_seed: int = MODEL_SEE
         model_seed: seed of the model's random parameters (the dataset's ``model_seed``).
         render: force the depth renderer on/off.
     """
+    from fgo_studio.data.schema import DP3_TASK, NO_SIM_STATE
+    from fgo_studio.errors import DatasetError
     from fgo_studio.sim.env import make_env
 
+    if spec == DP3_TASK:
+        raise DatasetError(NO_SIM_STATE.format(what="a simulator env", path=f"task {DP3_TASK!r} (a DP3 dataset)"))
     saved = np.random.get_state()
     np.random.seed(int(model_seed) % (2**32))
     try:

@@ -30,12 +30,14 @@ import fcntl
 import os
 import shutil
 import uuid
+from dataclasses import dataclass
 from typing import Any, Iterable, Mapping
 
 import numpy as np
 
 from fgo_studio.errors import DatasetError
 from fgo_studio.data.schema import (
+    DP3_TASK,
     LEGACY_SIM_STATE_KEY,
     READABLE_SCHEMAS,
     REQUIRED_KEYS,
@@ -47,6 +49,50 @@ from fgo_studio.data.schema import (
 )
 
 _LOCK_NAME = ".lock"
+
+RECORD_ATTRS = ("n_episodes", "keys", "partial")
+"""Root attributes of our commit record; a zarr with none of them and no schema is DP3's own."""
+
+DP3_COLOR_KEY = "pc_color"
+"""Colour channels of a DP3 ``point_cloud`` (T, P, C > 3), kept apart from the xyz cloud.
+Not named ``point_cloud_*``: that prefix means an xyz cloud (``config.is_point_cloud_key``)."""
+
+_DP3_READ_ONLY = (
+    "{path!r} is a zarr in DP3's own layout (no FGO Studio commit record) and opens read-only; "
+    "to write, export or copy it into a new dataset"
+)
+
+
+@dataclass(frozen=True)
+class _View:
+    """How a logical key reads from ``data/<name>``: optional channel slice and dtype cast."""
+
+    name: str
+    channels: slice | None = None
+    dtype: np.dtype | None = None
+
+
+def _refuse_foreign_layout(path: str) -> None:
+    """Refuse to write (or even create a lock file) in a zarr without our commit record."""
+    import json
+
+    try:
+        with open(os.path.join(path, ".zattrs")) as f:
+            attrs = json.load(f)
+    except FileNotFoundError:
+        attrs = {}
+    except (OSError, ValueError):
+        return  # unreadable: the full open reports it
+    if "schema_version" not in attrs and not any(k in attrs for k in RECORD_ATTRS) and os.path.isdir(os.path.join(path, "data")):
+        if os.path.isfile(os.path.join(path, "meta", "episode_ends", ".zarray")):
+            raise DatasetError(_DP3_READ_ONLY.format(path=path))
+
+
+def _looks_like_dp3(root) -> bool:
+    try:
+        return "data" in root and "meta" in root and "episode_ends" in root["meta"]
+    except Exception:
+        return False
 
 
 def _zarr():
@@ -122,6 +168,7 @@ class ReplayStore:
             raise DatasetError(f"{path!r} is not a zarr group (no .zgroup); expected a dataset made by 'fgo-studio generate'")
         lock_fd = None
         if mode == "a":
+            _refuse_foreign_layout(path)
             lock_fd = os.open(os.path.join(path, _LOCK_NAME), os.O_RDWR | os.O_CREAT, 0o644)
             try:
                 fcntl.flock(lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -153,9 +200,10 @@ class ReplayStore:
         Returns ``{"path", "adopted", "n_episodes", "demoted", "ignored_arrays"}``.
         """
         path = os.fspath(path)
-        lock_fd = os.open(os.path.join(path, _LOCK_NAME), os.O_RDWR | os.O_CREAT, 0o644) if os.path.isdir(path) else None
-        if lock_fd is None:
+        if not os.path.isdir(path):
             raise DatasetError(f"no dataset at {path!r}: the folder does not exist")
+        _refuse_foreign_layout(path)
+        lock_fd = os.open(os.path.join(path, _LOCK_NAME), os.O_RDWR | os.O_CREAT, 0o644)
         try:
             try:
                 fcntl.flock(lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -258,6 +306,11 @@ class ReplayStore:
         except Exception as e:  # zarr raises many kinds on a broken group
             raise DatasetError(f"{path!r} is not a readable zarr group: {type(e).__name__}: {e}") from e
         if "schema_version" not in attrs:
+            if not any(k in attrs for k in RECORD_ATTRS) and _looks_like_dp3(root):
+                if self.mode == "a":
+                    raise DatasetError(_DP3_READ_ONLY.format(path=path))
+                self._load_dp3(root, attrs)
+                return
             raise DatasetError(f"{path!r} has no 'schema_version' attribute; expected an FGO Studio dataset (schema {SCHEMA_VERSION})")
         version = attrs["schema_version"]
         if version not in READABLE_SCHEMAS:
@@ -275,10 +328,10 @@ class ReplayStore:
         if not isinstance(n, int) or n < 0 or not isinstance(keys, dict) or not isinstance(partial, dict):
             raise DatasetError(f"{path!r} has a broken commit record: n_episodes={n!r}, keys={keys!r}")
         # Logical key -> array name under data/ (they differ only for older schemas).
-        disk: dict[str, str] = {}
+        disk: dict[str, _View] = {}
         if version == 1 and LEGACY_SIM_STATE_KEY in keys:
             keys = {(SIM_STATE_KEY if k == LEGACY_SIM_STATE_KEY else k): v for k, v in keys.items()}
-            disk[SIM_STATE_KEY] = LEGACY_SIM_STATE_KEY
+            disk[SIM_STATE_KEY] = _View(LEGACY_SIM_STATE_KEY)
         if "data" not in root or not isinstance(root["data"], zarr.hierarchy.Group):
             raise DatasetError(f"{path!r} is missing the 'data' group")
         if "meta" not in root or "episode_ends" not in root["meta"]:
@@ -305,7 +358,7 @@ class ReplayStore:
                     partial[key] = 0
                     self._stale_partial.append(key)
         for key, rec in keys.items():
-            name = disk.get(key, key)
+            name = disk[key].name if key in disk else key
             if name not in data:
                 raise DatasetError(f"{path!r} is missing key 'data/{name}' (committed keys: {sorted(keys)})")
             arr = data[name]
@@ -324,7 +377,78 @@ class ReplayStore:
         self._ends = ends
         self._keys = {k: dict(v) for k, v in keys.items()}
         self._partial = partial
-        self._disk = disk
+        self._views = disk
+        self.format = "fgo_studio"
+
+    def _load_dp3(self, root, attrs: dict[str, Any]) -> None:
+        """A zarr in DP3's own layout (no commit record): a read-only view in our key names.
+
+        ``data/state`` (proprioception) shows as ``agent_pos``; ``data/point_cloud`` ``(T, P, C)``
+        as ``point_cloud`` (xyz, float32) plus ``pc_color`` ``(T, P, C - 3)`` when ``C > 3``;
+        ``action`` as float32; every other array (``img``, ``depth``, ...) as it is. There is no
+        simulator state, so features that need one (render, evaluation, replay in the sim) say so.
+        """
+        path = self.path
+        ends_arr = root["meta"]["episode_ends"]
+        if ends_arr.ndim != 1 or ends_arr.dtype.kind not in "iu":
+            raise DatasetError(f"DP3 dataset {path!r}: 'meta/episode_ends' must be 1-D integers, found {ends_arr.ndim}-D {ends_arr.dtype}")
+        ends = np.asarray(ends_arr[:], dtype=np.int64)
+        n = len(ends)
+        if n and (ends[0] <= 0 or np.any(np.diff(ends) <= 0)):
+            raise DatasetError(f"DP3 dataset {path!r}: 'meta/episode_ends' must be strictly increasing and > 0, found {ends.tolist()[:20]}")
+        n_steps = int(ends[-1]) if n else 0
+        data = root["data"]
+        views: dict[str, _View] = {}
+        keys: dict[str, dict] = {}
+
+        def add(key: str, view: _View, shape: tuple[int, ...], dtype: np.dtype) -> None:
+            views[key] = view
+            keys[key] = {"dtype": np.dtype(dtype).str, "shape": list(shape)}
+
+        names = sorted(data.array_keys())
+        for name in names:
+            arr = data[name]
+            if arr.ndim == 0 or arr.shape[0] < n_steps:
+                raise DatasetError(
+                    f"DP3 dataset {path!r}: 'data/{name}' has {arr.shape[0] if arr.ndim else 0} steps but meta/episode_ends says {n_steps}"
+                )
+            step = tuple(arr.shape[1:])
+            if name == "point_cloud":
+                if len(step) != 2 or step[1] < 3:
+                    raise DatasetError(f"DP3 dataset {path!r}: 'data/point_cloud' must be (T, P, 3 or more), found {arr.shape}")
+                add("point_cloud", _View(name, slice(0, 3), np.dtype(np.float32)), (step[0], 3), np.float32)
+                if step[1] > 3:
+                    add(DP3_COLOR_KEY, _View(name, slice(3, None), np.dtype(np.float32)), (step[0], step[1] - 3), np.float32)
+            elif name == "state":
+                if "agent_pos" in names:
+                    continue  # both present: agent_pos is the proprioception; a DP3 'state' would be ambiguous
+                add("agent_pos", _View(name, None, np.dtype(np.float32)), step, np.float32)
+            elif name in ("action", "agent_pos"):
+                add(name, _View(name, None, np.dtype(np.float32)), step, np.float32)
+            else:
+                add(name, _View(name), step, arr.dtype)
+        if "action" not in keys:
+            raise DatasetError(f"DP3 dataset {path!r} has no 'data/action'; found {names}")
+        exported = attrs.get("fgo_studio_export", {}) if isinstance(attrs.get("fgo_studio_export"), dict) else {}
+        user = {k: v for k, v in attrs.items()}
+        user["task"] = DP3_TASK  # even for our own export: its keys are DP3's, not the task env's
+        if exported.get("task"):
+            user["exported_task"] = exported["task"]
+        user.setdefault("control_rate", exported.get("control_rate"))
+        user.setdefault("action_space", exported.get("action_space", "dp3"))
+        user.setdefault("source", "dp3")
+        user.setdefault("noise", {"kind": "unknown"})
+        user["schema_version"] = None
+        user["format"] = "dp3"
+        self._root = root
+        self._attrs = {**user, "n_episodes": n, "keys": keys, "partial": {}}
+        self._n = n
+        self._ends = ends
+        self._keys = keys
+        self._partial = {}
+        self._stale_partial = []
+        self._views = views
+        self.format = "dp3"
 
     def _repair(self) -> None:
         """Drop what our own torn append left beyond the commit point (mode ``"a"`` only).
@@ -368,8 +492,7 @@ class ReplayStore:
         extra_ends = int(self._root["meta"]["episode_ends"].shape[0]) - self._n
         rows = {}
         for key in sorted(set(self._keys) | set(self._partial)):
-            name = self._disk.get(key, key)
-            extra = int(data[name].shape[0]) - self.n_steps
+            extra = int(data[self._view(key).name].shape[0]) - self.n_steps
             if extra:
                 rows[key] = extra
         return {"episode_ends": extra_ends, "rows": rows}
@@ -423,8 +546,8 @@ class ReplayStore:
     def key_info(self, key: str) -> tuple[tuple[int, ...], np.dtype]:
         """Per-step shape and dtype of ``key``."""
         self._check_key(key)
-        arr = self._root["data"][self._disk.get(key, key)]
-        return tuple(arr.shape[1:]), arr.dtype
+        rec = self._keys[key]
+        return tuple(rec["shape"]), np.dtype(rec["dtype"])
 
     def episode_slice(self, i: int) -> slice:
         """Global step range of episode ``i``."""
@@ -437,10 +560,19 @@ class ReplayStore:
         """Steps ``[start, stop)`` of ``key`` (committed steps only)."""
         self._check_key(key)
         stop = self.n_steps if stop is None else min(stop, self.n_steps)
+        view = self._view(key)
         try:
-            return np.asarray(self._root["data"][self._disk.get(key, key)][start:stop])
+            x = np.asarray(self._root["data"][view.name][start:stop])
         except Exception as e:  # a damaged chunk file
-            raise DatasetError(f"cannot read steps {start}:{stop} of 'data/{self._disk.get(key, key)}' in {self.path!r}: {type(e).__name__}: {e}") from e
+            raise DatasetError(f"cannot read steps {start}:{stop} of 'data/{view.name}' in {self.path!r}: {type(e).__name__}: {e}") from e
+        if view.channels is not None:
+            x = np.ascontiguousarray(x[..., view.channels])
+        if view.dtype is not None and x.dtype != view.dtype:
+            x = x.astype(view.dtype)
+        return x
+
+    def _view(self, key: str) -> "_View":
+        return self._views.get(key) or _View(key)
 
     def get_episode(self, i: int, keys: Iterable[str] | None = None) -> dict[str, np.ndarray]:
         """Episode ``i`` as ``{key: (T, *step_shape)}`` for ``keys`` (default: all complete keys)."""
