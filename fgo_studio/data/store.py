@@ -181,12 +181,16 @@ class ReplayStore:
 
                 finish_pending(path)  # a migration killed after its commit: drop its leftovers
             store = cls(path, mode, lock_fd)
-            if mode == "a":
-                store._repair()
         except BaseException:
             if lock_fd is not None:
                 os.close(lock_fd)
             raise
+        if mode == "a":
+            try:
+                store._repair()
+            except BaseException:
+                store.close()  # the store owns the lock now: close it once, through the store
+                raise
         return store
 
     @classmethod
