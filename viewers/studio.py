@@ -1,16 +1,111 @@
 """``fgo-studio studio``: open the FGO Studio in the browser.
 
-    .venv/bin/fgo-studio studio                       # lift task on http://127.0.0.1:8080
+    .venv/bin/fgo-studio studio                       # lift task on http://127.0.0.1:8080, ./fgo-workspace
+    .venv/bin/fgo-studio studio --workspace ~/fgo     # datasets in ~/fgo/data, runs and jobs in ~/fgo/runs
     .venv/bin/fgo-studio studio --task stack --dataset data/stack.zarr
     .venv/bin/fgo-studio studio --host 0.0.0.0        # reachable from other machines
 
-It prints the URL and serves until Ctrl-C.
+The terminal shows the URL, the workspace and job progress (a line when a job of the workspace
+starts or ends) and real warnings. robosuite's own start-up chatter (the private macro file, the
+controller components a Panda lacks, optional packages) goes to ``WORKSPACE/studio.log`` at
+debug level instead, unless ``--verbose``. It serves until Ctrl-C; jobs keep running after it.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
+import logging
 import os
+import threading
 from dataclasses import dataclass
+from pathlib import Path
+
+log = logging.getLogger("viewers.studio")
+
+ROBOSUITE_LOGGER = "robosuite_logs"
+"""The logger robosuite writes its console messages to (``robosuite.utils.log_utils``)."""
+
+
+class _ToDebugLog(logging.Filter):
+    """On robosuite's logger: re-log each record at debug level under ``viewers.studio.robosuite``, drop the original."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.target = logging.getLogger("viewers.studio.robosuite")
+        self.routed = 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        self.routed += 1
+        self.target.debug("[robosuite %s] %s", record.levelname, record.getMessage())
+        return False
+
+
+def setup_logging(workspace: Path, verbose: bool) -> _ToDebugLog | None:
+    """Terminal: warnings (everything with ``verbose``); ``workspace/studio.log``: everything.
+
+    Call before robosuite is imported: its import-time warnings are then routed too. Returns the
+    filter installed on robosuite's logger (``None`` with ``verbose``).
+    """
+    root = logging.getLogger()
+    root.setLevel(logging.DEBUG)
+    console = logging.StreamHandler()
+    console.setLevel(logging.DEBUG if verbose else logging.WARNING)
+    console.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    workspace.mkdir(parents=True, exist_ok=True)
+    logfile = logging.FileHandler(workspace / "studio.log")
+    logfile.setLevel(logging.DEBUG)
+    logfile.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    root.addHandler(console)
+    root.addHandler(logfile)
+    for noisy in ("websockets", "asyncio", "PIL", "matplotlib", "urllib3", "httpx"):
+        logging.getLogger(noisy).setLevel(logging.INFO)
+    if verbose:
+        logging.getLogger(ROBOSUITE_LOGGER).propagate = False  # robosuite prints them itself
+        return None
+    flt = _ToDebugLog()
+    logging.getLogger(ROBOSUITE_LOGGER).addFilter(flt)
+    return flt
+
+
+@contextlib.contextmanager
+def quiet_stdout(on: bool):
+    """While ``on``: what is printed to stdout goes to the debug log instead."""
+    if not on:
+        yield
+        return
+    buf = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(buf):
+            yield
+    finally:
+        for line in buf.getvalue().splitlines():
+            if line.strip():
+                log.debug("stdout: %s", line)
+
+
+def watch_jobs(jobs, stop: threading.Event, prog: str, interval_s: float = 2.0) -> threading.Thread:
+    """A daemon thread printing one line whenever a job of ``jobs`` appears or changes state."""
+
+    def loop() -> None:
+        seen: dict[str, str] = {}
+        first = True
+        while not stop.is_set():
+            try:
+                for j in jobs.tick():  # the studio's heartbeat: settles ended jobs, starts queued ones
+                    if seen.get(j.id) != j.state:
+                        if not (first and j.state in ("finished", "failed", "cancelled")):
+                            extra = f": {j.error}" if j.error else ""
+                            print(f"{prog}: job {j.id} ({j.kind}) {j.state}{extra}", flush=True)
+                        seen[j.id] = j.state
+            except Exception:  # noqa: BLE001 - a torn job.json must not end the watcher
+                log.debug("job watcher", exc_info=True)
+            first = False
+            stop.wait(interval_s)
+
+    t = threading.Thread(target=loop, name="studio-job-watch", daemon=True)
+    t.start()
+    return t
 
 
 @dataclass(frozen=True)
@@ -25,6 +120,10 @@ class StudioConfig:
     """Simulation task (a key of fgo_studio.sim.TASKS)."""
     dataset: str | None = None
     """Optional zarr dataset folder to open in the Replay panel at start."""
+    workspace: str = "fgo-workspace"
+    """The studio's folder: datasets in WORKSPACE/data, runs and background jobs in WORKSPACE/runs (created)."""
+    verbose: bool = False
+    """Show robosuite's start-up messages and debug logs in the terminal (otherwise they go to WORKSPACE/studio.log)."""
 
     def __post_init__(self) -> None:
         from fgo_studio.sim.tasks import get_task
@@ -44,17 +143,26 @@ def main(argv: list[str], prog: str = "fgo-studio studio") -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     import time
 
+    workspace = Path(cfg.workspace).expanduser().resolve()
+    setup_logging(workspace, cfg.verbose)  # before robosuite is imported (by viewers.app's imports)
     from viewers.app import StudioApp
 
+    print(f"{prog}: workspace {workspace} (datasets in data/, runs and jobs in runs/)", flush=True)
     print(f"{prog}: building the {cfg.task!r} scene …", flush=True)
-    app = StudioApp(task=cfg.task, host=cfg.host, port=cfg.port, dataset=cfg.dataset, verbose=False)
+    with quiet_stdout(not cfg.verbose):  # viser prints its banner box whatever `verbose` says
+        app = StudioApp(task=cfg.task, host=cfg.host, port=cfg.port, dataset=cfg.dataset, verbose=cfg.verbose,
+                        workspace=workspace)
+    stop = threading.Event()
     try:
         where = " (all interfaces)" if cfg.host in ("0.0.0.0", "::", "") else ""
         print(f"{prog}: FGO Studio is running at {app.url}{where}. Press Ctrl-C to stop.", flush=True)
+        watch_jobs(app.ctx.jobs, stop, prog)
         while True:
             time.sleep(1.0)
     except KeyboardInterrupt:
-        print(f"\n{prog}: stopping", flush=True)
+        print(f"\n{prog}: stopping (background jobs keep running)", flush=True)
     finally:
-        app.close()
+        stop.set()
+        with quiet_stdout(not cfg.verbose):
+            app.close()
     return 0

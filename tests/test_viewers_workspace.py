@@ -1,0 +1,74 @@
+"""``fgo-studio studio --workspace DIR`` as a real process: a clean terminal, the log file, jobs.
+
+The terminal shows the workspace, the URL and job progress only; robosuite's start-up warnings
+go to ``DIR/studio.log``; a job submitted from outside (as the CLI does) is reported; Ctrl-C
+ends the studio with exit code 0.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+import urllib.request
+
+from trainers.jobs import JobManager
+
+
+def read_lines(proc: subprocess.Popen) -> "queue.Queue[str]":
+    q: queue.Queue[str] = queue.Queue()
+
+    def pump() -> None:
+        for line in proc.stdout:
+            q.put(line.rstrip("\n"))
+
+    threading.Thread(target=pump, daemon=True).start()
+    return q
+
+
+def wait_line(q: "queue.Queue[str]", seen: list[str], needle: str, timeout: float) -> str:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            line = q.get(timeout=0.2)
+        except queue.Empty:
+            continue
+        seen.append(line)
+        if needle in line:
+            return line
+    raise AssertionError(f"no line with {needle!r} after {timeout} s; got {seen}")
+
+
+def test_studio_command_terminal_log_and_jobs(tmp_path):
+    ws = tmp_path / "ws"
+    env = {**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "fgo_studio.cli", "studio", "--port", "0", "--workspace", str(ws)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=tmp_path)
+    seen: list[str] = []
+    try:
+        q = read_lines(proc)
+        url = wait_line(q, seen, "is running at", 180).split("running at ")[1].split(" ")[0].rstrip(".")
+        assert urllib.request.urlopen(url, timeout=30).status == 200
+        # a job submitted from outside the studio (the CLI's way) shows up in the terminal
+        jm = JobManager(ws / "runs")
+        jm.submit("command", {"argv": [sys.executable, "-c", "pass"]}, name="from-cli")
+        wait_line(q, seen, "job from-cli (command) finished", 60)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 0
+        time.sleep(0.2)
+        while not q.empty():
+            seen.append(q.get())
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    # only the studio's own lines reach the terminal: no robosuite chatter, no viser banner, no traceback
+    assert all(line.startswith("fgo-studio studio:") or not line.strip() for line in seen), seen
+    assert any(f"workspace {ws}" in line for line in seen)
+    assert not any("robosuite" in line or "Traceback" in line or "╭" in line for line in seen)
+    assert (ws / "data").is_dir() and (ws / "runs" / "from-cli" / "job.json").exists()
+    log = (ws / "studio.log").read_text()
+    assert "No private macro file found" in log and "DEBUG viewers.studio.robosuite" in log
