@@ -14,6 +14,38 @@ CARRY_NUT_Z = 1.06
 """Nut height [m] while carrying: a nut held by its handle tilts and sags up to ~5 cm."""
 
 
+HANDLE_HEADINGS = (np.pi, np.pi / 2, -np.pi / 2)
+"""World yaw [rad] of the nut's handle (its x axis) allowed when placing. Pointing away from the
+robot (+x) would put the gripper 5.4 cm beyond the peg, at the edge of the Panda's reach: the
+elbow straightens, the hand tilts and sags, and the nut never settles over the peg."""
+WRIST_LIMIT = 2.5
+"""|q7| [rad] a turn may not end beyond (the Panda's joint 7 stops at ±2.90 rad)."""
+WRIST_GAIN = 1.4
+"""Joint 7 moves about this many radians the other way per radian of eef turn about world z
+(measured: ±30° turns moved q7 by ∓0.70 and ±0.73 rad)."""
+
+
+def pick_turn(turns: list[float], q7: float) -> float:
+    """The smallest of ``turns`` (eef turns about world z [rad]) after which the wrist stays
+    inside :data:`WRIST_LIMIT`, or the one that ends nearest the middle of the joint's range."""
+    end = lambda t: abs(q7 - WRIST_GAIN * t)  # noqa: E731
+    ok = [t for t in turns if end(t) < WRIST_LIMIT]
+    return min(ok, key=abs) if ok else min(turns, key=end)
+
+
+def place_turn(nut_yaw: float, q7: float) -> float:
+    """Eef turn about world z [rad] that squares the nut to the peg with its handle along one of
+    :data:`HANDLE_HEADINGS`, chosen by :func:`pick_turn`."""
+    return pick_turn([wrap_angle(h - nut_yaw, 2 * np.pi) for h in HANDLE_HEADINGS], q7)
+
+
+def grasp_turn(nut_yaw: float, eef_yaw: float, q7: float) -> float:
+    """Eef turn about world z [rad] that lines the grip site's x axis up with the nut's x axis
+    (either sense), chosen by :func:`pick_turn`."""
+    d = wrap_angle(nut_yaw - eef_yaw, 2 * np.pi)
+    return pick_turn([wrap_angle(d, np.pi), wrap_angle(d, np.pi) + (np.pi if wrap_angle(d, np.pi) < 0 else -np.pi)], q7)
+
+
 class SquareExpert(ScriptedExpert):
     """NutAssemblySquare: grasp the nut's handle, turn the nut square to the peg, lower it over
     the peg (closed loop on the nut's measured position), release."""
@@ -36,12 +68,16 @@ class SquareExpert(ScriptedExpert):
         def grasp_R(env):
             # grip site x axis along the nut's x axis (mod π): measured to lift the nut reliably,
             # while closing across the handle (nut y) lost the nut in 2 of 4 trials
-            return self.remember("R", lambda: self.top_down_R(yaw_of(body_R(env, self.body)), np.pi))
+            def turn():
+                dyaw = grasp_turn(yaw_of(body_R(env, self.body)), yaw_of(self.R0), float(env.joint_positions()[6]))
+                return Rotation.from_euler("z", dyaw).as_matrix() @ self.R0
+
+            return self.remember("R", turn)
 
         def place_R(env):
             def turn():
-                nut_yaw = yaw_of(body_R(env, self.body))
-                return Rotation.from_euler("z", -wrap_angle(nut_yaw, np.pi / 2)).as_matrix() @ env.eef_pose()[1]
+                dyaw = place_turn(yaw_of(body_R(env, self.body)), float(env.joint_positions()[6]))
+                return Rotation.from_euler("z", dyaw).as_matrix() @ env.eef_pose()[1]
 
             return self.remember("place_R", turn)
 
@@ -49,7 +85,7 @@ class SquareExpert(ScriptedExpert):
             return handle(env) + [0, 0, 0.08], grasp_R(env)
 
         def at(s, env):
-            return s.remember("grasp", lambda: handle(env) + [0, 0, 0.006]), grasp_R(env)
+            return s.remember("grasp", lambda: handle(env) + [0, 0, -0.003]), grasp_R(env)
 
         def lift(s, env):
             g = s.remember("grasp", lambda: handle(env))
@@ -62,7 +98,7 @@ class SquareExpert(ScriptedExpert):
             err = body_pos(env, self.body)[:2] - self.peg[:2]
             yaw = wrap_angle(yaw_of(body_R(env, self.body)), np.pi / 2)
             tilt = np.degrees(np.arccos(np.clip(body_R(env, self.body)[2, 2], -1.0, 1.0)))
-            return bool(np.linalg.norm(err) < 0.003 and abs(yaw) < np.radians(4) and tilt < 3.0)
+            return bool(np.linalg.norm(err) < 0.004 and abs(yaw) < np.radians(4) and tilt < 8.0)
 
         def over(s, env):
             return s.carry_goal(env, self.body, [self.peg[0], self.peg[1], CARRY_NUT_Z], place_R(env)), place_R(env)
@@ -77,8 +113,8 @@ class SquareExpert(ScriptedExpert):
             return s.remember("release", lambda: env.eef_pose()[0]) + [0, 0, 0.12], place_R(env)
 
         return [
-            Phase("approach", above, -1.0, tol=0.012),
-            Phase("descend", at, -1.0, tol=0.01),
+            Phase("approach", above, -1.0, tol=0.008),
+            Phase("descend", at, -1.0, tol=0.005, speed=0.1),
             Phase("grasp", at, 1.0, tol=0.02, wait=6),
             Phase("lift", lift, 1.0, tol=0.02),
             Phase("turn", turn, 1.0, tol=0.02, wait=3),
