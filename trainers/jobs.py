@@ -3,7 +3,7 @@
 The studio and the CLI both use :class:`JobManager`. A job is a run folder under the manager's
 root holding:
 
-- ``spec.json``   what to run: ``{"kind": "train"|"eval"|"render"|"command", ...}``;
+- ``spec.json``   what to run: ``{"kind": "train"|"eval"|"render"|"generate"|"command", ...}``;
 - ``job.json``    the manager's record: id, kind, state, pid, created/started/ended times;
 - ``status.json`` written only by the worker (``trainers.worker``): its final state, so the
   manager and the worker never write the same file;
@@ -33,7 +33,7 @@ from typing import Any
 from fgo_studio.errors import ConfigError, FGOStudioError
 from trainers.run_folder import EventReader, RunFolder, read_json, write_json_atomic
 
-JOB_KINDS = ("train", "eval", "render", "command")
+JOB_KINDS = ("train", "eval", "render", "generate", "command")
 STATES = ("queued", "running", "finished", "failed", "cancelled")
 TERMINAL = ("finished", "failed", "cancelled")
 

@@ -26,7 +26,9 @@ from typing import Any, Iterator
 
 from fgo_studio.errors import FGOStudioError
 
-EVENT_KINDS = ("train", "val", "eval", "checkpoint", "status")
+EVENT_KINDS = ("train", "val", "eval", "checkpoint", "status", "progress")
+"""``progress``: ``step`` units done of ``total`` (``progress`` = the fraction), from jobs that are
+neither training nor evaluation (a ``generate`` job counts episodes)."""
 
 
 def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:

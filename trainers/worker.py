@@ -11,6 +11,9 @@ Spec per kind:
   ``nproc > 1`` runs it under torchrun with DDP);
 - ``eval``:    ``{"config": EvalConfig fields}``;
 - ``render``:  ``{"argv": [...]}`` for ``fgo-studio dataset render``;
+- ``generate``: ``{"config": generate_dataset keyword arguments}`` (``task``, ``episodes``,
+  ``noise``, ``seed``, ``out``, ``obs_mode``, ...); it logs ``progress`` events (episodes saved of
+  ``episodes``) and resumes an existing ``out``;
 - ``command``: ``{"argv": [...], "env": {...}}``, any program; it gets ``FGO_RUN_DIR`` in its
   environment and SIGTERM is forwarded to it.
 """
@@ -75,6 +78,49 @@ def _run_torchrun(spec: dict[str, Any], run: RunFolder, token: CancelToken) -> s
     raise RuntimeError(f"torchrun ended without a final training status (last: {states[-1:] or 'none'})")
 
 
+def _committed_episodes(dataset: str | os.PathLike) -> int | None:
+    """Episodes committed in a dataset being written (its root ``.zattrs``), or ``None`` before it exists."""
+    try:
+        return int(read_json(os.path.join(os.fspath(dataset), ".zattrs"), "dataset attributes").get("n_episodes", 0))
+    except Exception:  # noqa: BLE001 - not created yet, or being replaced this instant
+        return None
+
+
+def _run_generate(spec: dict[str, Any], run: RunFolder, token: CancelToken, poll_s: float = 0.5) -> str:
+    """A ``generate`` job: scripted demonstrations into ``config["out"]``, with per-episode progress events."""
+    import threading
+
+    from fgo_studio.data.generate import generate_dataset
+
+    cfg = dict(spec.get("config", {}))
+    if not cfg.get("out") or "task" not in cfg or int(cfg.get("episodes", 0)) < 1:
+        raise ValueError(f"a 'generate' job needs config 'task', 'out' and 'episodes' >= 1, got {cfg!r}")
+    total = int(cfg["episodes"])
+    log = EventLog(run.events)
+    stop = threading.Event()
+
+    def watch() -> None:  # the store commits each episode atomically; its count is the progress
+        last = None
+        while not stop.wait(poll_s):
+            n = _committed_episodes(cfg["out"])
+            if n is not None and n != last:
+                log.write("progress", n, total=total, progress=min(1.0, n / total), unit="episodes")
+                last = n
+
+    watcher = threading.Thread(target=watch, name="generate-progress", daemon=True)
+    watcher.start()
+    token.raise_on_signal = True  # generate_dataset has no cancel checks; each append is atomic
+    try:
+        res = generate_dataset(progress=False, **cfg)
+    except JobCancelled:
+        return "cancelled"
+    finally:
+        stop.set()
+        watcher.join()
+    log.write("progress", res["n_episodes"], total=total, progress=1.0, unit="episodes", result=res)
+    return "finished"
+
+
 def run_job(run_dir: str | os.PathLike, token: CancelToken) -> str:
     """Run the job in ``run_dir``; returns ``"finished"`` or ``"cancelled"`` (raises on failure)."""
     run = RunFolder(run_dir)
@@ -95,6 +141,8 @@ def run_job(run_dir: str | os.PathLike, token: CancelToken) -> str:
 
         run_eval(EvalConfig.from_dict(spec.get("config", {})), cancel=token, run_dir=run.root)
         return "cancelled" if token.cancelled else "finished"
+    if kind == "generate":
+        return _run_generate(spec, run, token)
     if kind == "render":
         from fgo_studio.data.commands import render_main
 
@@ -106,7 +154,7 @@ def run_job(run_dir: str | os.PathLike, token: CancelToken) -> str:
         if rc:
             raise RuntimeError(f"dataset render exited with code {rc}")
         return "finished"
-    raise ValueError(f"unknown job kind {kind!r}; expected train, eval, render or command")
+    raise ValueError(f"unknown job kind {kind!r}; expected train, eval, render, generate or command")
 
 
 def main(argv: list[str] | None = None) -> int:
