@@ -166,7 +166,8 @@ def test_dp3_zarr_trains(dp3_zarr, tmp_path, policy):
     from trainers.train_config import TrainConfig
 
     path, _ = dp3_zarr
-    cfg = TrainConfig(dataset=str(path), out=str(tmp_path / policy), policy=policy, obs="pointcloud", steps=5,
+    obs = {"obs": "pointcloud"} if policy == "fgo" else {}  # dp3: the default 'auto' picks the clouds
+    cfg = TrainConfig(dataset=str(path), out=str(tmp_path / policy), policy=policy, **obs, steps=5,
                       batch_size=4, down_dims=(16, 32), num_inference_steps=2, val_every=5, ckpt_every=5,
                       log_every=1, warmup_steps=1, seed=0, device="cpu", threads=1)
     res = train(cfg, progress=False)

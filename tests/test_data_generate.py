@@ -45,9 +45,11 @@ def test_resume_gives_the_same_data_as_one_run(tmp_path):
     z = a.get_episode(0)["action"][:, 2]
     assert z.max() - z.min() > 0.03
     # Nothing to do when complete; other settings refuse to resume.
-    assert generate_dataset("lift", 2, noise="human", seed=5, out=tmp_path / "one.zarr", progress=False)["new_episodes"] == 0
+    assert generate_dataset("lift", 2, noise="human", seed=5, out=tmp_path / "one.zarr", obs_mode="lowdim", progress=False)["new_episodes"] == 0
     with pytest.raises(DatasetError, match="cannot resume"):
-        generate_dataset("lift", 3, noise="none", seed=5, out=tmp_path / "one.zarr", progress=False)
+        generate_dataset("lift", 3, noise="none", seed=5, out=tmp_path / "one.zarr", obs_mode="lowdim", progress=False)
+    with pytest.raises(DatasetError, match="cannot resume"):  # the default is point clouds: not the same settings
+        generate_dataset("lift", 3, noise="human", seed=5, out=tmp_path / "one.zarr", progress=False)
     with pytest.raises(ConfigError, match="available"):
         generate_dataset("nope", 1, out=tmp_path / "x.zarr", progress=False)
 

@@ -29,8 +29,9 @@ class GenerateConfig:
     """Base seed; episode i uses a seed derived from (seed, i, attempt)."""
     out: str = "data/lift.zarr"
     """Dataset folder (created, or resumed when it exists)."""
-    obs: Literal["pointcloud", "lowdim", "none"] = "lowdim"
-    """Observations recorded live: point clouds (slow on CPU), low-dim only, or none (render later)."""
+    obs: Literal["pointcloud", "lowdim", "none"] = "pointcloud"
+    """Observations recorded live: point clouds plus the low-dim keys (DP3 is a point-cloud method), low-dim only
+    (faster on a CPU), or none (render later with 'fgo-studio dataset render')."""
     points: int = 0
     """Points per camera with --obs pointcloud (0 = the task's default)."""
     camera_size: int = 0

@@ -47,7 +47,7 @@ def generate_dataset(
     noise: NoiseKind = "none",
     seed: int = 0,
     out: str | os.PathLike = "data/lift.zarr",
-    obs_mode: GenObsMode = "lowdim",
+    obs_mode: GenObsMode = "pointcloud",
     progress: bool = True,
     cameras: tuple[str, ...] | None = None,
     n_points: int | None = None,
@@ -61,8 +61,8 @@ def generate_dataset(
         noise: ``"human"`` (``HumanNoise`` at its default level) or ``"none"``.
         seed: base seed; episode ``i`` uses ``episode_seed(seed, i, attempt)``.
         out: dataset folder; created, or resumed when it exists with the same settings.
-        obs_mode: ``"pointcloud"`` also renders ``point_cloud_<camera>`` while recording;
-            ``"lowdim"`` keeps ``agent_pos`` and ``object_state``; ``"none"`` stores only
+        obs_mode: ``"pointcloud"`` (default) renders ``point_cloud_<camera>`` while recording and
+            keeps the low-dim keys too; ``"lowdim"`` keeps ``agent_pos`` and ``object_state``; ``"none"`` stores only
             ``sim_state``, actions, ``joint_pos`` and ``timestamp`` (render later).
         progress: show a tqdm bar over episodes.
         cameras, n_points, camera_size: override the task's point-cloud settings
