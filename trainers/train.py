@@ -63,7 +63,10 @@ def select_obs_keys(available: list[str], cfg: TrainConfig) -> list[str]:
         if missing:
             raise DatasetError(f"observation keys {missing} are not in the dataset; available: {sorted(available)}")
         return list(cfg.obs_keys)
-    if cfg.obs == "lowdim":
+    obs = cfg.obs
+    if obs == "auto":  # point clouds when the dataset has them (DP3 is a point-cloud method)
+        obs = "pointcloud" if any(is_point_cloud_key(k) for k in available) else "lowdim"
+    if obs == "lowdim":
         keys = [k for k in LOWDIM_KEYS if k in available]
         if not keys:
             raise DatasetError(f"--obs lowdim needs 'agent_pos' or 'object_state' in the dataset; found {sorted(available)}")

@@ -20,8 +20,9 @@ class TrainConfig:
     policy: Literal["fgo", "dp3"] = "fgo"
     preset: Literal["cpu-small", "paper"] = "cpu-small"
     """Network size preset (fgo_studio.config.NETWORK_PRESETS)."""
-    obs: Literal["lowdim", "pointcloud"] = "lowdim"
-    """lowdim: agent_pos + object_state; pointcloud: agent_pos + every point_cloud_* key."""
+    obs: Literal["auto", "lowdim", "pointcloud"] = "auto"
+    """auto: pointcloud when the dataset has point_cloud* keys (that is DP3), else lowdim; lowdim: agent_pos +
+    object_state (fast on a CPU); pointcloud: agent_pos + every point_cloud* key."""
     steps: int = 2000
     """Optimiser steps in total (a resumed run continues up to this step)."""
     batch_size: int = 64
@@ -80,8 +81,8 @@ class TrainConfig:
         for name in ("val_every", "ckpt_every", "log_every", "val_batches", "eval_every", "eval_episodes"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.obs not in ("lowdim", "pointcloud"):
-            raise ConfigError(f"obs must be 'lowdim' or 'pointcloud', got {self.obs=}")
+        if self.obs not in ("auto", "lowdim", "pointcloud"):
+            raise ConfigError(f"obs must be 'auto', 'lowdim' or 'pointcloud', got {self.obs=}")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError(f"device must be 'auto', 'cpu' or 'cuda', got {self.device=}")
 
