@@ -9,12 +9,14 @@ from viewers.panels.base import Panel, PlayingPanel
 from viewers.panels.inspect import InspectPanel
 from viewers.panels.replay import ReplayPanel
 from viewers.panels.simulation import SimulationPanel
+from viewers.panels.train import TrainPanel
 
 PANELS: list[type[Panel]] = [
     SimulationPanel,
     ReplayPanel,
     InspectPanel,
+    TrainPanel,
 ]
 """Panel classes in tab order."""
 
-__all__ = ["PANELS", "InspectPanel", "Panel", "PlayingPanel", "ReplayPanel", "SimulationPanel"]
+__all__ = ["PANELS", "InspectPanel", "Panel", "PlayingPanel", "ReplayPanel", "SimulationPanel", "TrainPanel"]
