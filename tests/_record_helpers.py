@@ -19,7 +19,13 @@ def wait_until(cond, timeout: float = 10.0, what: str = "condition") -> None:
 
 
 def quat_wxyz(R: np.ndarray) -> list[float]:
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    """``(3, 3)`` -> ``[w, x, y, z]`` (numpy only: the fuzz test builds thousands)."""
+    R = np.asarray(R, np.float64)
+    w = np.sqrt(max(1e-12, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
+    if w > 0.1:
+        x, y, z = (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w)
+    else:  # far from identity: scipy's robust branch
+        x, y, z, w = Rotation.from_matrix(R).as_quat()
     return [float(w), float(x), float(y), float(z)]
 
 

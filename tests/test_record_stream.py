@@ -36,9 +36,9 @@ def _source(**kw) -> PoseStreamSource:
 
 def _send_and_step(ws, src, session, text) -> None:
     """Send one message, wait until the server took it, then run one control step."""
-    n = src.counts()["received"]
+    n = src.counts()["handled"]
     ws.send(text)
-    wait_until(lambda: src.counts()["received"] > n, what="the server to take the message")
+    wait_until(lambda: src.counts()["handled"] > n, what="the server to apply the message")
     session.step()
 
 

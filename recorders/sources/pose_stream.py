@@ -142,6 +142,7 @@ class _Latest:
 @dataclass
 class _Stats:
     received: int = 0
+    handled: int = 0
     accepted: int = 0
     events: int = 0
     ignored_hand: int = 0
@@ -295,6 +296,7 @@ class PoseStreamSource(Source):
             if e.rcvd is not None and e.rcvd.code == 1009 or (e.sent is not None and e.sent.code == 1009):
                 with self._lock:
                     self._stats.received += 1
+                    self._stats.handled += 1
                     self._stats.rejected["too_large"] += 1
         finally:
             with self._lock:
@@ -311,6 +313,13 @@ class PoseStreamSource(Source):
 
     def _handle(self, msg, role: str, bucket: TokenBucket) -> None:
         """Validate and apply one message (called on the connection's thread)."""
+        try:
+            self._handle_one(msg, role, bucket)
+        finally:
+            with self._lock:
+                self._stats.handled += 1
+
+    def _handle_one(self, msg, role: str, bucket: TokenBucket) -> None:
         now = time.monotonic()
         with self._lock:
             self._stats.received += 1
@@ -343,7 +352,8 @@ class PoseStreamSource(Source):
             ref = self._ref  # the last accepted pose; after stale_after it no longer vouches for anything
             if ref is not None and now - ref[2] <= self.config.stale_after:
                 dp = float(np.linalg.norm(pos - ref[0]))
-                da = float(np.degrees(np.linalg.norm(Rotation.from_matrix(R @ ref[1].T).as_rotvec())))
+                # rotation angle from the trace (scipy's Rotation costs ~0.5 ms a message on this path)
+                da = float(np.degrees(np.arccos(np.clip((np.trace(R @ ref[1].T) - 1.0) / 2.0, -1.0, 1.0))))
                 if dp > self.config.jump_pos or da > self.config.jump_rot_deg:
                     self._stats.rejected["jump"] += 1
                     self._need_regrip = True  # a tracking glitch: hold until the grip is pressed again
@@ -403,10 +413,11 @@ class PoseStreamSource(Source):
                     "engaged": self._engaged}
 
     def counts(self) -> dict:
-        """Message counts: ``received``, ``accepted``, ``events``, ``ignored_hand``, ``rejected`` (per reason), ..."""
+        """Message counts: ``received``, ``handled`` (fully applied), ``accepted``, ``events``, ``ignored_hand``,
+        ``rejected`` (per reason), ``unauthorized``, ``refused``, ``connections``, ``engages``, ``stale_disengages``."""
         with self._lock:
             st = self._stats
-            return {"received": st.received, "accepted": st.accepted, "events": st.events,
+            return {"received": st.received, "handled": st.handled, "accepted": st.accepted, "events": st.events,
                     "ignored_hand": st.ignored_hand, "rejected": dict(st.rejected), "unauthorized": st.unauthorized,
                     "refused": st.refused, "connections": st.connections, "engages": st.engages,
                     "stale_disengages": st.stale_disengages}
