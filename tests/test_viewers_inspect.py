@@ -1,0 +1,193 @@
+"""The Inspect tab for real: tiny DP3/FGO checkpoints trained here, an in-process studio, headless Chromium."""
+
+from __future__ import annotations
+
+import io
+import os
+import shutil
+import tempfile
+import time
+
+import numpy as np
+import pytest
+
+from _inspect_helpers import INFERENCE_STEPS, train_tiny_pair
+from fgo_studio.frequency import dct
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+pytestmark = pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="Debian chromium is not installed (scripts/setup.sh)")
+
+
+def wait_until(cond, timeout: float = 30.0, what: str = "condition") -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    root = tmp_path_factory.mktemp("inspect-ws")
+    (root / "runs").mkdir()
+    (root / "data").mkdir()
+    ds, dp3, fgo = train_tiny_pair(root / "runs", dataset=None)
+    shutil.move(ds, root / "data" / "ds.zarr")
+    return root, str(root / "data" / "ds.zarr"), dp3, fgo
+
+
+@pytest.fixture(scope="module")
+def app(workspace):
+    from viewers.app import StudioApp
+
+    studio = StudioApp(task="lift", host="127.0.0.1", port=0, verbose=False, workspace=workspace[0])
+    yield studio
+    studio.close()
+
+
+@pytest.fixture(scope="module")
+def page(app):
+    from playwright.sync_api import sync_playwright
+
+    profile = tempfile.mkdtemp(prefix="fgo-inspect-chromium-")
+    with sync_playwright() as pw:
+        ctx = pw.chromium.launch_persistent_context(profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
+                                                    viewport={"width": 960, "height": 720})
+        try:
+            pg = ctx.new_page()
+            pg.set_default_timeout(120_000)  # software WebGL on a shared 2-core machine is slow
+            pg.goto(app.url)
+            pg.wait_for_selector("canvas", timeout=30_000)
+            pg.get_by_role("tab", name="Inspect", exact=True).wait_for()
+            wait_until(lambda: len(app.server.get_clients()) == 1, what="the browser to connect")
+            yield pg
+        finally:
+            ctx.close()
+            shutil.rmtree(profile, ignore_errors=True)
+
+
+def text_field(page, label: str):
+    return page.locator(f'xpath=//*[normalize-space(text())="{label}"]/ancestor::div[.//input][1]//input').first
+
+
+def normalise_action(policy, x: np.ndarray) -> np.ndarray:
+    import torch
+
+    return policy.normalizer.normalize("action", torch.as_tensor(x, dtype=torch.float32)).numpy().astype(np.float64)
+
+
+def test_inspect_tab_in_the_browser(app, page, workspace, tmp_path):
+    _, _, dp3, fgo = workspace
+    ins = app.panel("Inspect")
+    page.get_by_role("tab", name="Inspect", exact=True).click(force=True)
+    for label, path in (("DP3 checkpoint path", dp3), ("FGO checkpoint path", fgo)):
+        box = text_field(page, label)
+        box.fill(path, force=True)
+        box.press("Tab")
+    wait_until(lambda: ins.dp3_picker.value == dp3 and ins.fgo_picker.value == fgo, what="the typed paths on the server")
+    page.get_by_role("button", name="Compute traces", exact=True).click(force=True)
+    wait_until(lambda: ins.traces is not None and not ins.computing, timeout=120, what="the traces")
+    assert ins.last_error is None, ins.last_error
+    tp = ins.traces
+    assert tp.dp3.n_steps == tp.fgo.n_steps == INFERENCE_STEPS == ins.slider.max + 1
+    assert tp.dp3.label == dp3 and tp.fgo.label == fgo
+    np.testing.assert_array_equal(tp.dp3.normalised["x_t"][0], tp.fgo.normalised["x_t"][0])  # the same x_T
+
+    # the shown spectrum is the DCT of the shown chunk (the plotted x_t, normalised)
+    pair = ins._pairs[next(iter(ins._pairs))]
+    chunk = ins.plots["fgo"]["chunks"].data
+    xt_shown = np.stack([chunk[1]] + [np.zeros_like(chunk[1])] * 9, axis=1)  # dim 0 ("x") is shown
+    want = dct(normalise_action(pair.fgo, xt_shown))[:, 0] ** 2
+    x, bars_xt = ins.plots["fgo"]["dct"].data[:2]
+    heights = bars_xt.reshape(-1, 8)[:, 1]  # one bar outline per index: 2 spectra x 4 corners
+    np.testing.assert_allclose(heights, want, rtol=1e-4, atol=1e-9)
+
+    # slider → server-side step, shown f_t / ω_t, path node positions
+    before = ins.node_positions("fgo", "x0_hat")
+    assert ins.step == 0 and "f_t = **3**" in ins.step_md.content
+    thumb = page.get_by_role("slider").first
+    thumb.focus()
+    thumb.press("ArrowRight")
+    wait_until(lambda: ins.step == 1, what="the server-side step to follow the slider")
+    f1, w1 = int(tp.fgo.cutoffs[1]), float(tp.fgo.weights[1])
+    assert f1 > 3 and 0 < w1 < 1
+    assert f"f_t = **{f1}** · ω_t = **{w1:.3f}**" in ins.step_md.content
+    wait_until(lambda: page.get_by_text(f"{w1:.3f}").count() >= 1, what="the new ω_t in the page")
+    after = ins.node_positions("fgo", "x0_hat")
+    np.testing.assert_allclose(after, tp.fgo.action["x0_hat"][1][:, :3], atol=1e-6)
+    assert np.abs(after - before).max() > 1e-4
+    page.get_by_role("button", name="Last step", exact=True).click(force=True)
+    wait_until(lambda: ins.step == INFERENCE_STEPS - 1, what="Last step")
+    assert "f_t = **16** · ω_t = **1.000**" in ins.step_md.content
+
+    # the page is not blank and carries the tab's labels
+    from PIL import Image
+
+    png = page.screenshot(timeout=60_000, animations="disabled")
+    (tmp_path / "inspect.png").write_bytes(png)
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("L"), dtype=np.float64)
+    assert img.std() > 20.0
+    for label in ("Compute traces", "Noise seed", "Numbers", "Save .rrd"):
+        assert page.get_by_text(label, exact=True).count() >= 1, label
+
+    # Save .rrd writes the shown traces
+    out = tmp_path / "saved.rrd"
+    ins.save_path.value = str(out)
+    page.get_by_role("button", name="Save .rrd", exact=True).click(force=True)
+    wait_until(lambda: out.exists(), what="the saved .rrd")
+
+
+def test_untrained_weights_dataset_frame_cache_and_errors(app, workspace):
+    _, ds, dp3, fgo = workspace
+    ins = app.panel("Inspect")
+    base = dict(dp3=None, fgo=None, source="dataset", dataset=ds, episode=1, frame=4, seed=5)
+    tp = ins.request(**base).result(timeout=120)
+    assert tp.dp3.label == tp.fgo.label == "untrained weights"
+    assert "untrained weights" in ins.step_md.content and "untrained weights" in ins.numbers_md.content
+    assert "episode 1 frame 4" in tp.observation.label
+    n = ins.computed
+    assert ins.request(**base).result(timeout=60) is tp and ins.computed == n  # cached: not recomputed
+    assert ins.request(**{**base, "seed": 6}).result(timeout=120) is not tp and ins.computed == n + 1
+    with pytest.raises(Exception):
+        ins.request(dp3=fgo, fgo=dp3, source="dataset", dataset=ds, episode=0, frame=0, seed=0).result(timeout=60)
+    assert "expected 'dp3'" in ins.last_error
+    with pytest.raises(Exception):
+        ins.request(dp3=dp3, fgo=fgo, source="dataset", dataset=ds, episode=0, frame=999, seed=0).result(timeout=60)
+    assert "frame 999 out of range" in ins.last_error
+
+
+def test_playback_keeps_its_rate_while_traces_compute(app):
+    sim, ins = app.panel("Simulation"), app.panel("Inspect")
+    sim.stop()
+
+    def hold_pose_episode() -> None:  # no expert: the arm holds its pose for the whole 200-step episode
+        sim.reset(2)
+        sim.expert, sim.expert_error = None, "held for the test"
+
+    app.worker.submit(hold_pose_episode).result(timeout=60)
+
+    def rate(seconds: float) -> float:
+        t0, s0 = time.monotonic(), sim.t
+        time.sleep(seconds)
+        return (sim.t - s0) / (time.monotonic() - t0)
+
+    sim.play()
+    try:
+        idle = rate(1.0)
+        t0, s0, c0 = time.monotonic(), sim.t, ins.computed
+        futs = [ins.request(dp3=None, fgo=None, source="sim", dataset=None, episode=0, frame=0, seed=100 + i) for i in range(2)]
+        for f in futs:
+            f.result(timeout=120)
+        busy = (sim.t - s0) / (time.monotonic() - t0)
+        assert ins.computed == c0 + 2
+        assert sim.playing, "the rollout ended during the measurement"
+    finally:
+        sim.stop()
+    assert idle > 10.0, f"playback itself is too slow on this machine ({idle:.1f} Hz)"
+    # On the sim worker the traces would stop playback for their whole duration (rate ≈ idle ×
+    # (1 − trace share) ≈ a third here); on the compute worker only GIL and CPU sharing remain.
+    assert busy >= 0.5 * idle, f"playback fell from {idle:.1f} Hz to {busy:.1f} Hz while traces were computed"
