@@ -1,0 +1,147 @@
+"""``fgo-studio bench viewer``: trace time, step-slider latency and .rrd logging throughput.
+
+1. Trace time: ``predict_action(trace=True)`` of DP3 and FGO (freshly initialised weights, Lift
+   low-dim shapes, batch 1) for each preset, best of ``--repeats`` after one warm-up.
+2. Slider latency: an in-process studio (Lift, port 0, no browser) computes both traces in the
+   Inspect tab, then the step slider is set ``--slider-changes`` times; each change renders in
+   the slider's callback. The time is from the value change until the scene and plot updates
+   are handed to viser's websocket queue (server side).
+3. .rrd throughput: a synthetic point-cloud dataset (``--episodes`` episodes of ``--steps``
+   frames, two 512-point clouds per frame) logged with ``fgo-studio log dataset``'s writer.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class BenchViewerArgs:
+    """Benchmark the Inspect tab and the Rerun logger."""
+
+    presets: tuple[str, ...] = ("cpu-small", "paper")
+    """Network presets whose trace time is measured."""
+    repeats: int = 3
+    """Timed traces per policy and preset (the best is reported)."""
+    slider_changes: int = 200
+    """Step-slider changes timed in the studio."""
+    episodes: int = 50
+    """Episodes of the synthetic point-cloud dataset for the .rrd throughput."""
+    steps: int = 100
+    """Frames per episode of that dataset."""
+    points: int = 512
+    threads: int | None = 1
+    """torch CPU threads."""
+    skip_studio: bool = False
+    """Skip the slider latency (no robosuite scene)."""
+    json: bool = False
+    """Also print one JSON line."""
+
+
+SHAPES = {"agent_pos": (16,), "object_state": (10,)}
+
+
+def trace_times(preset: str, repeats: int) -> dict[str, float]:
+    """Best-of-``repeats`` seconds of one traced sampling per policy, plus network evaluations."""
+    from viewers import inspection as ins
+
+    rng = np.random.default_rng(0)
+    frame = {k: rng.uniform(-1, 1, s).astype(np.float32) for k, s in SHAPES.items()}
+    obs = ins.Observation({k: np.stack([v, v]) for k, v in frame.items()}, "bench")
+    stats = ins.default_stats(SHAPES, 10, obs.obs, (np.array([-0.3, -0.3, 0.8]), np.array([0.3, 0.3, 1.25])))
+    pair = ins.load_pair(None, None, obs_shapes=SHAPES, action_dim=10, stats=stats, preset=preset)
+    ins.compute_traces(pair, obs, 0)  # warm-up (FGO's branch-mode choice, allocator)
+    best = {"dp3": float("inf"), "fgo": float("inf")}
+    evals = {}
+    for r in range(repeats):
+        tp = ins.compute_traces(pair, obs, r)
+        for name, t in tp.traces.items():
+            best[name] = min(best[name], t.seconds)
+            evals[name] = t.n_network_evaluations
+    return {"dp3_s": best["dp3"], "fgo_s": best["fgo"], "dp3_evals": evals["dp3"], "fgo_evals": evals["fgo"]}
+
+
+def slider_latency(changes: int) -> dict[str, float]:
+    """p50 / p95 / max [ms] of step-slider changes in the Inspect tab of an in-process studio."""
+    from viewers.app import StudioApp
+
+    with tempfile.TemporaryDirectory() as ws:
+        app = StudioApp(task="lift", port=0, verbose=False, workspace=ws)
+        try:
+            ins = app.panel("Inspect")
+            tp = ins.request().result(timeout=600)
+            ins.render_ms.clear()
+            n = tp.n_steps
+            for i in range(changes):
+                ins.slider.value = (i + 1) % n  # every change moves to another step
+            ms = np.asarray(ins.render_ms)
+        finally:
+            app.close()
+    return {"p50_ms": float(np.percentile(ms, 50)), "p95_ms": float(np.percentile(ms, 95)), "max_ms": float(ms.max()),
+            "changes": int(len(ms))}
+
+
+def rrd_throughput(episodes: int, steps: int, points: int) -> dict[str, float]:
+    """Seconds, MB/s (file bytes) and frames/s of logging a synthetic point-cloud dataset."""
+    from fgo_studio.data.store import ReplayStore
+    from trainers.synthetic import synthetic_episode
+    from viewers.rerun_data import write_dataset_rrd
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "pc.zarr"
+        rng = np.random.default_rng(0)
+        store = ReplayStore.create(path, {"task": "synthetic", "control_rate": 20, "action_space": "abs_pose_6d", "source": "synthetic"})
+        try:
+            for _ in range(episodes):
+                ep = synthetic_episode(steps, rng)
+                for cam in ("frontview", "robot0_eye_in_hand"):
+                    ep[f"point_cloud_{cam}"] = rng.uniform(-0.3, 0.3, (steps, points, 3)).astype(np.float32)
+                store.append_episode(ep)
+        finally:
+            store.close()
+        info = write_dataset_rrd(Path(d) / "data.rrd", path)
+    return {"seconds": info["seconds"], "mb": info["bytes"] / 1e6, "mb_per_s": info["bytes"] / 1e6 / info["seconds"],
+            "frames": info["frames"], "frames_per_s": info["frames"] / info["seconds"]}
+
+
+def main(argv: list[str], prog: str) -> int:
+    import tyro
+
+    a = tyro.cli(BenchViewerArgs, args=argv, prog=prog)
+    import torch
+
+    from fgo_studio.config import NETWORK_PRESETS
+    from fgo_studio.errors import ConfigError
+
+    bad = [p for p in a.presets if p not in NETWORK_PRESETS]
+    if bad:
+        raise ConfigError(f"unknown presets {bad}; available: {sorted(NETWORK_PRESETS)}")
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    out: dict = {"bench": "viewer", "torch_threads": torch.get_num_threads(), "trace": {}}
+    for p in a.presets:
+        out["trace"][p] = trace_times(p, a.repeats)
+    if not a.skip_studio:
+        out["slider"] = slider_latency(a.slider_changes)
+    out["rrd"] = rrd_throughput(a.episodes, a.steps, a.points)
+
+    print(f"bench viewer: torch threads {out['torch_threads']}, batch 1, untrained weights, Lift low-dim shapes")
+    print(f"{'preset':<10} {'DP3 trace (s)':>14} {'FGO trace (s)':>14} {'evals DP3/FGO':>14}")
+    for p, t in out["trace"].items():
+        print(f"{p:<10} {t['dp3_s']:>14.3f} {t['fgo_s']:>14.3f} {t['dp3_evals']:>7}/{t['fgo_evals']:<6}")
+    if "slider" in out:
+        s = out["slider"]
+        print(f"step slider → scene and plots sent (cpu-small, {s['changes']} changes): p50 {s['p50_ms']:.1f} ms, "
+              f"p95 {s['p95_ms']:.1f} ms, max {s['max_ms']:.1f} ms (target p95 <= 50 ms)")
+    r = out["rrd"]
+    print(f".rrd logging, {a.episodes} episodes x {a.steps} frames, 2 x {a.points}-point clouds: {r['mb']:.1f} MB in "
+          f"{r['seconds']:.2f} s = {r['mb_per_s']:.1f} MB/s, {r['frames_per_s']:.0f} frames/s")
+    if a.json:
+        print(json.dumps(out))
+    return 0
