@@ -55,7 +55,8 @@ def test_import_robosuite_demo(demo_file, tmp_path):
     path, eef = demo_file
     out = tmp_path / "imported.zarr"
     r = import_robosuite(path, out, obs_mode="lowdim", progress=False)
-    assert r == {"path": str(out), "n_episodes": 2, "new_episodes": 2, "task": "lift"}
+    assert {k: r[k] for k in ("path", "n_episodes", "new_episodes", "task")} == {"path": str(out), "n_episodes": 2, "new_episodes": 2, "task": "lift"}
+    assert set(r["action_source"].values()) == {"actions (delta, converted to absolute)"}
     s = ReplayStore.open(out)
     assert s.episode_ends.tolist() == [12, 21]
     assert s.attrs["source"] == "teleop" and s.attrs["import"]["input_type"] == "delta"

@@ -9,6 +9,7 @@ so an interrupted render resumes at the first episode a key still lacks.
 from __future__ import annotations
 
 import dataclasses
+import os
 from typing import Callable, Literal, Sequence
 
 import numpy as np
@@ -110,10 +111,19 @@ def render_dataset(
                                        "camera_size": spec.camera_size})
             first = min(start.values())
             lengths = store.episode_lengths
+            models = store.attrs.get("episode_models", {})  # imported demos with their own model_file
+            own_xml = env.raw.sim.model.get_xml() if models else None
+            current = None
             done = {k: 0 for k in shapes}
             bar = tqdm(total=int(lengths[first:].sum()), unit="step", desc="render", disable=not progress)
             for i in range(first, store.n_episodes):
                 todo = [k for k in shapes if start[k] <= i]
+                if models and models.get(str(i)) != current:
+                    from fgo_studio.data.import_robosuite import use_model
+
+                    rel = models.get(str(i))
+                    use_model(env, own_xml if rel is None else open(os.path.join(path, rel)).read())
+                    current = rel
                 states = store.get_episode(i, [SIM_STATE_KEY])[SIM_STATE_KEY]
                 try:
                     obs = observe_states(env, states, on_step=lambda: bar.update(1))

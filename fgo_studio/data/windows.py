@@ -53,6 +53,18 @@ def _pad(x: np.ndarray, s0: int, s1: int, n: int) -> np.ndarray:
     return out
 
 
+def dataset_splits(store: ReplayStore, val_ratio: float = 0.1, seed: int = 0) -> tuple[list[int], list[int]]:
+    """Train / validation episodes: the dataset's own ``splits`` attribute when it has ``train``
+    (and ``valid``/``val``; robomimic's filter keys), else :func:`split_episodes`."""
+    splits = store.attrs.get("splits") or {}
+    if "train" in splits:
+        train = sorted(int(e) for e in splits["train"] if 0 <= int(e) < store.n_episodes)
+        val = sorted(int(e) for e in splits.get("valid", splits.get("val", [])) if 0 <= int(e) < store.n_episodes)
+        if train:
+            return train, val
+    return split_episodes(store.n_episodes, val_ratio, seed)
+
+
 class WindowDataset:
     """Padded windows over a :class:`ReplayStore` (a ``torch.utils.data.Dataset``-compatible map).
 
