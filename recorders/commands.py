@@ -98,12 +98,12 @@ def record_main(argv: list[str], prog: str = "fgo-studio record") -> int:
     def say(line: str) -> None:
         print(line, flush=True)
 
-    say(f"[record] building the {cfg.task} scene ...")
-    env = make_dataset_env(spec, obs_mode="lowdim")
+    source.start()  # a busy port or a bad certificate fails here, before the slow scene build
     stop = threading.Event()
-    session = None
+    session = env = None
     try:
-        source.start()
+        say(f"[record] building the {cfg.task} scene ...")
+        env = make_dataset_env(spec, obs_mode="lowdim")
         session = RecordingSession(env, source, SessionConfig(
             out=cfg.out, realtime=cfg.realtime, episodes=cfg.episodes or None, max_steps=cfg.max_steps or None,
             seed=cfg.seed), log=lambda line: say(f"[record] {line}"))
@@ -139,7 +139,8 @@ def record_main(argv: list[str], prog: str = "fgo-studio record") -> int:
         if session is not None:
             session.close()
         source.close()
-        env.close()
+        if env is not None:
+            env.close()
     say(f"[record] done: {summary['saved']} saved this session, {summary['n_episodes']} in {cfg.out}; "
         f"loop jitter p99 {_ms(summary['timing']['jitter_ms']['p99'])}, dropped steps {summary['timing']['dropped']}")
     if cfg.render and summary["saved"]:
