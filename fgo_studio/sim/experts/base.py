@@ -136,20 +136,36 @@ class ScriptedExpert:
         dyaw = wrap_angle(yaw_target - yaw_of(self.R0), period)
         return Rotation.from_euler("z", dyaw).as_matrix() @ self.R0
 
-    def carry_goal(self, env, body: str, desired: np.ndarray, R_goal: np.ndarray, max_fix: float = 0.03, gain: float = 0.04) -> np.ndarray:
+    def carry_goal(
+        self,
+        env,
+        body: str,
+        desired: np.ndarray,
+        R_goal: np.ndarray,
+        max_fix: float = 0.03,
+        gain: float = 0.04,
+        vertical: bool = False,
+        window: float | None = None,
+    ) -> np.ndarray:
         """Eef goal that brings the held ``body`` to ``desired`` [m].
 
         Open loop from the body's offset in the eef frame (measured once, after the grasp),
         plus an integral correction of the body's measured horizontal error (``gain`` per
         step), clipped to ``max_fix`` [m] so a slipped object cannot drag the goal away. The
-        integral removes the OSC controller's steady-state error under load.
+        integral removes the OSC controller's steady-state error. ``vertical`` also corrects
+        the height (by default the height is open loop: the object rests on the fingers).
+        With ``window`` [m] the integral only runs while the error is smaller than that, so it
+        does not wind up during the transfer and overshoot on arrival.
         """
         pos, R = env.eef_pose()
         off = self.remember(f"offset_{body}", lambda: R.T @ (body_pos(env, body) - pos))
         goal = np.asarray(desired, np.float64) - R_goal @ off
         err = np.asarray(desired, np.float64) - body_pos(env, body)
-        err[2] = 0.0  # height: open loop only (the object rests on the fingers)
-        fix = self.memo.get("i_fix", np.zeros(3)) + gain * err
+        if not vertical:
+            err[2] = 0.0
+        fix = self.memo.get("i_fix", np.zeros(3))
+        if window is None or np.linalg.norm(err) < window:
+            fix = fix + gain * err
         n = np.linalg.norm(fix)
         if n > max_fix:
             fix *= max_fix / n

@@ -12,6 +12,12 @@ LOWER_NUT_Z = 0.975
 """Nut height [m] at which the Square expert lets go (the peg's top is at 0.95 m)."""
 CARRY_NUT_Z = 1.06
 """Nut height [m] while carrying: a nut held by its handle tilts and sags up to ~5 cm."""
+MAX_FIX = 0.05
+"""Largest integral correction [m] of the carry: the OSC misses its target by up to ~3 cm at
+the peg (most of it along x, the arm near full reach)."""
+FIX_WINDOW = 0.03
+"""The carry's integral runs only while the nut is within this distance [m] of its target: wound
+up during the transfer it overshot the peg by 4 cm and straightened the elbow onto its stop."""
 
 
 HANDLE_HEADINGS = (np.pi, np.pi / 2, -np.pi / 2)
@@ -101,16 +107,23 @@ class SquareExpert(ScriptedExpert):
             return bool(np.linalg.norm(err) < 0.004 and abs(yaw) < np.radians(4) and tilt < 8.0)
 
         def over(s, env):
-            return s.carry_goal(env, self.body, [self.peg[0], self.peg[1], CARRY_NUT_Z], place_R(env)), place_R(env)
+            goal = s.carry_goal(env, self.body, [self.peg[0], self.peg[1], CARRY_NUT_Z], place_R(env), max_fix=MAX_FIX, window=FIX_WINDOW)
+            return goal, place_R(env)
 
         def lower(s, env):
-            return s.carry_goal(env, self.body, [self.peg[0], self.peg[1], LOWER_NUT_Z], place_R(env)), place_R(env)
+            desired = [self.peg[0], self.peg[1], LOWER_NUT_Z]
+            return s.carry_goal(env, self.body, desired, place_R(env), max_fix=MAX_FIX, window=FIX_WINDOW, vertical=True), place_R(env)
+
+        def nut_low(s, env):
+            return nut_over_peg(s, env) and body_pos(env, self.body)[2] < LOWER_NUT_Z + 0.005
 
         def release(s, env):
-            return s.remember("release", lambda: env.eef_pose()[0]), place_R(env)
+            # hold the command, not the measured eef: the OSC's 1-2 cm steady-state error would
+            # otherwise move the hand (and push the nut) while the fingers open
+            return s.remember("release", lambda: s.cmd_pos.copy()), place_R(env)
 
         def retreat(s, env):
-            return s.remember("release", lambda: env.eef_pose()[0]) + [0, 0, 0.12], place_R(env)
+            return s.remember("release", lambda: s.cmd_pos.copy()) + [0, 0, 0.12], place_R(env)
 
         return [
             Phase("approach", above, -1.0, tol=0.008),
@@ -119,7 +132,7 @@ class SquareExpert(ScriptedExpert):
             Phase("lift", lift, 1.0, tol=0.02),
             Phase("turn", turn, 1.0, tol=0.02, wait=3),
             Phase("over", over, 1.0, tol=0.03, wait=2, max_steps=200, done=nut_over_peg, speed=0.12),
-            Phase("lower", lower, 1.0, tol=0.03, wait=2, max_steps=120, done=nut_over_peg, speed=0.05),
+            Phase("lower", lower, 1.0, tol=1.0, wait=2, max_steps=120, done=nut_low, speed=0.05),
             Phase("release", release, -1.0, tol=0.05, wait=6),
             Phase("retreat", retreat, -1.0, tol=0.02),
             Phase("hold", retreat, -1.0, tol=1.0, wait=1000, max_steps=1000),
