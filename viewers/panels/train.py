@@ -137,7 +137,7 @@ class TrainPanel(Panel):
             self.qs_steps = gui.add_number("Steps per policy", initial_value=QUICKSTART_STEPS, min=1, max=200_000, step=1)
             self.qs_estimate = gui.add_markdown("")
             self.qs_button = gui.add_button("Start Quickstart", color="green")
-        with gui.add_folder("New training job", expand_by_default=False):
+        with gui.add_folder("New training job"):
             self.f_policy = gui.add_dropdown("Policy", options=("fgo", "dp3"), initial_value="fgo")
             self.f_dataset = PathPicker(gui, "Dataset", self.ctx.data_dir, "dataset")
             self.f_obs = gui.add_dropdown("Observation", options=("lowdim", "pointcloud", "auto"), initial_value="lowdim",
