@@ -34,6 +34,10 @@ def eval_main(argv: list[str], prog: str) -> int:
     from trainers.evaluate import EvalConfig, print_results_table, run_eval
 
     cfg = tyro.cli(EvalConfig, args=argv, prog=prog)
+    from fgo_studio.cpu import ThreadBudget
+
+    # a fair share of the cores beside the other fgo-studio processes (unless --threads is given)
+    ThreadBudget(cfg.threads, label="eval").apply()
     results = run_eval(cfg)
     print_results_table(results)
     print(f"wrote {cfg.out}")

@@ -13,7 +13,8 @@ root holding:
 States: ``queued → running → finished | failed | cancelled`` (a queued job may also be
 cancelled). At most ``max_concurrent`` jobs run at once; :meth:`JobManager.tick` starts queued
 jobs when a slot frees and marks a running job whose process died without a final status as
-``failed``. Cancel sends SIGTERM; the worker finishes its current step, checkpoints and exits 0
+``failed``. Train and eval workers take a fair share of the cores as torch threads, counting the
+other jobs and fgo-studio commands running (:mod:`fgo_studio.cpu`). Cancel sends SIGTERM; the worker finishes its current step, checkpoints and exits 0
 with status ``cancelled``.
 """
 
@@ -36,6 +37,8 @@ from trainers.run_folder import EventReader, RunFolder, read_json, write_json_at
 JOB_KINDS = ("train", "eval", "render", "generate", "command")
 STATES = ("queued", "running", "finished", "failed", "cancelled")
 TERMINAL = ("finished", "failed", "cancelled")
+THREADED_KINDS = ("train", "eval")
+"""Job kinds whose worker runs torch itself and so claims a share of the cores (fgo_studio.cpu)."""
 
 
 class JobError(FGOStudioError):
@@ -166,6 +169,10 @@ class JobManager:
 
     def _spawn(self, rec: JobRecord) -> JobRecord:
         run = RunFolder(rec.run_dir)
+        try:
+            spec = read_json(run.root / "spec.json", "job spec")
+        except FGOStudioError:
+            spec = {}  # the worker reports the broken spec as its failure
         log = open(run.root / "worker.log", "ab")
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
@@ -178,10 +185,27 @@ class JobManager:
             env=env,
         )
         log.close()
+        if rec.kind in THREADED_KINDS and int(spec.get("nproc", 1)) <= 1:  # torchrun's ranks claim for themselves
+            self._claim_threads(proc.pid, rec.id)
         self._procs[rec.id] = proc
         rec.state, rec.pid, rec.started = "running", proc.pid, time.time()
         self._save(rec)
         return rec
+
+    def _claim_threads(self, pid: int, job_id: str) -> int:
+        """Claim the new worker's fair share of torch threads at once (``fgo_studio.cpu``).
+
+        The worker claims for itself once torch is imported, seconds later; claiming here first
+        means jobs started in the same tick (or a command started right after) already count it.
+        """
+        from fgo_studio.cpu import other_claims, cpu_count, fair_share, write_claim
+
+        n = fair_share(cpu_count(), 1 + len(other_claims(pid)))
+        try:
+            write_claim(pid, n, f"job {job_id}")
+        except OSError:
+            pass
+        return n
 
     def _refresh(self, rec: JobRecord) -> JobRecord:
         """Settle a running job's state from the worker's ``status.json`` or its process."""

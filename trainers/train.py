@@ -34,6 +34,7 @@ import torch
 from torch import nn
 
 from fgo_studio.config import PolicyConfig, is_point_cloud_key, make_policy_config
+from fgo_studio.cpu import ThreadBudget, keep_freed_memory
 from fgo_studio.errors import CheckpointError, ConfigError, DatasetError
 from trainers.cancel import CancelToken
 from trainers.data_order import BatchOrder, collate
@@ -154,10 +155,14 @@ class Trainer:
         info: this process's place in a ``torchrun`` job (:func:`trainers.distributed.setup`).
         cancel: cooperative cancel flag (checked after every step).
         progress: show a tqdm bar on rank 0.
+        threads: this process's thread claim; re-checked during the run so that jobs started or
+            ended beside it change its torch thread count (:class:`fgo_studio.cpu.ThreadBudget`).
     """
 
-    def __init__(self, cfg: TrainConfig, info: DistInfo, cancel: CancelToken | None = None, progress: bool = True) -> None:
+    def __init__(self, cfg: TrainConfig, info: DistInfo, cancel: CancelToken | None = None, progress: bool = True,
+                 threads: ThreadBudget | None = None) -> None:
         self.cfg = cfg
+        self.threads = threads
         self.info = info
         self.dev = info.device
         self.cancel = cancel or CancelToken()
@@ -273,7 +278,7 @@ class Trainer:
         })
         if self.step_n == 0:
             self.log.write("status", 0, state="started", policy=cfg.policy, world_size=self.info.world_size,
-                           n_parameters=self.policy.n_parameters(), device=str(self.dev))
+                           n_parameters=self.policy.n_parameters(), device=str(self.dev), threads=torch.get_num_threads())
 
     # ------------------------------------------------------------- the pieces
     @property
@@ -395,6 +400,8 @@ class Trainer:
                     self._loss_n += 1
                     self._samples += len(idx) * info.world_size
                     self._bar.update(1)
+                    if self.threads is not None:
+                        self.threads.refresh()
                     if info.is_main:
                         self._after_step(end, epoch)
                     cancelled = any_flag(self.cancel.cancelled, info)
@@ -451,9 +458,11 @@ def train(cfg: TrainConfig, cancel: CancelToken | None = None, stop_at: int | No
         progress: show a tqdm bar on rank 0.
     """
     cancel = cancel or CancelToken()
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+    threads = ThreadBudget(cfg.threads, label=f"train {cfg.out}")
+    threads.apply()  # a fair share of the cores when --threads is not given (fgo_studio.cpu)
+    keep_freed_memory()  # point-cloud steps free and re-allocate tensors of tens of MB
     info: DistInfo = setup(cfg.device)
-    result = Trainer(cfg, info, cancel=cancel, progress=progress).setup().fit(stop_at)
+    result = Trainer(cfg, info, cancel=cancel, progress=progress, threads=threads).setup().fit(stop_at)
     teardown(info)
+    threads.release()
     return result

@@ -137,9 +137,12 @@ def run_job(run_dir: str | os.PathLike, token: CancelToken) -> str:
         status = train(cfg, cancel=token).status
         return "cancelled" if status == "cancelled" else "finished"
     if kind == "eval":
+        from fgo_studio.cpu import ThreadBudget
         from trainers.evaluate import EvalConfig, run_eval
 
-        run_eval(EvalConfig.from_dict(spec.get("config", {})), cancel=token, run_dir=run.root)
+        cfg = EvalConfig.from_dict(spec.get("config", {}))
+        ThreadBudget(cfg.threads, label=f"eval job {run.root.name}").apply()
+        run_eval(cfg, cancel=token, run_dir=run.root)
         return "cancelled" if token.cancelled else "finished"
     if kind == "generate":
         return _run_generate(spec, run, token)
