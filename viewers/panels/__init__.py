@@ -6,6 +6,7 @@ to (see :class:`~viewers.panels.base.Panel`). A new tab is one new file here plu
 """
 
 from viewers.panels.base import Panel, PlayingPanel
+from viewers.panels.evaluate import EvaluatePanel
 from viewers.panels.inspect import InspectPanel
 from viewers.panels.replay import ReplayPanel
 from viewers.panels.simulation import SimulationPanel
@@ -16,7 +17,8 @@ PANELS: list[type[Panel]] = [
     ReplayPanel,
     InspectPanel,
     TrainPanel,
+    EvaluatePanel,
 ]
 """Panel classes in tab order."""
 
-__all__ = ["PANELS", "InspectPanel", "Panel", "PlayingPanel", "ReplayPanel", "SimulationPanel", "TrainPanel"]
+__all__ = ["PANELS", "EvaluatePanel", "InspectPanel", "Panel", "PlayingPanel", "ReplayPanel", "SimulationPanel", "TrainPanel"]

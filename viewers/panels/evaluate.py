@@ -1,0 +1,327 @@
+"""The "Evaluate" tab: start evaluation jobs, compare their results, and play their rollouts back.
+
+- **New evaluation**: tick any checkpoints of the workspace (the list follows new trainings),
+  set episodes, seed and an optional step cap, tick baselines (none, ``lowpass4``,
+  ``lowpass8``, ``ensemble``). One ``eval`` job runs per baseline, every checkpoint on the same
+  seeds (``trainers.evaluate``); each job's folder keeps ``results.json`` and every episode
+  under ``rollouts/``.
+- **Results**: one row per checkpoint and baseline of every finished evaluation: success rate,
+  ATV, JerkRMS and latency as mean ± std with n, read from the job's ``results.json``; beside
+  it a bar chart of JerkRMS and success.
+- **Rollout playback**: pick an episode; its stored states play in the scene (sim worker, at the
+  control rate) with the executed end-effector path and the chunk planned at that step drawn.
+
+A 1 Hz thread (``studio-eval``) looks for new checkpoints and finished evaluations; loading a
+rollout runs on the compute worker.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from viewers.panels.base import PlayingPanel
+from viewers.widgets.path_picker import find_checkpoints
+from viewers.widgets.status import md_escape
+
+log = logging.getLogger(__name__)
+
+BASELINES = ("none", "lowpass4", "lowpass8", "ensemble")
+REFRESH_S = 1.0
+TICKER = "evaluate-rollout"
+NO_ROLLOUT = "(none)"
+PATH_COLOR = (40, 160, 60)
+CHUNK_COLOR = (240, 120, 20)
+
+
+def result_rows(job_id: str, results: dict[str, Any]) -> list[dict[str, Any]]:
+    """Table rows of one evaluation's results: method, checkpoint and the formatted metrics with n."""
+    from fgo_studio.metrics import format_mean_std
+
+    rows = []
+    for c in results.get("checkpoints", []):
+        a = c["aggregate"]
+        base = results.get("baseline", "none")
+        rows.append({
+            "job": job_id,
+            "method": f"{c['policy']}{'' if base == 'none' else ' + ' + base}",
+            "checkpoint": f"{Path(c['checkpoint']).parent.parent.name}/{Path(c['checkpoint']).name}",
+            "success": format_mean_std(a["success_rate"], 1, scale=100.0),
+            "atv": format_mean_std(a["atv"], 4),
+            "jerk_rms": format_mean_std(a["jerk_rms"], 2),
+            "latency_ms": format_mean_std(a["latency_ms"], 1),
+            "n": int(a["success_rate"]["n"]),
+            "jerk_mean": float(a["jerk_rms"]["mean"]),
+            "success_mean": float(a["success_rate"]["mean"]),
+        })
+    return rows
+
+
+def results_markdown(rows: list[dict[str, Any]]) -> str:
+    head = "| method | checkpoint | success (%) | ATV | JerkRMS (rad/s³) | latency (ms) | n |\n|---|---|---|---|---|---|---|\n"
+    return head + "".join(
+        f"| {md_escape(r['method'])} | {md_escape(r['checkpoint'])} | {r['success']} | {r['atv']} | {r['jerk_rms']} | "
+        f"{r['latency_ms']} | {r['n']} |\n" for r in rows)
+
+
+def bars_html(rows: list[dict[str, Any]]) -> str:
+    """Horizontal bars, JerkRMS (scaled to the largest) beside success rate (0–100 %), per row."""
+    if not rows:
+        return "<div style='font-size:0.8em;color:#888'>No results yet.</div>"
+    top = max(r["jerk_mean"] for r in rows) or 1.0
+    out = ["<div style='font-size:0.75em;line-height:1.2'>",
+           "<div><span style='color:#d62728'>■</span> JerkRMS (lower is smoother) "
+           "<span style='color:#2ca02c'>■</span> success</div>"]
+    for r in rows:
+        jw, sw = 100.0 * r["jerk_mean"] / top, 100.0 * r["success_mean"]
+        out.append(
+            f"<div style='margin-top:4px'>{r['method']} · {r['checkpoint']}</div>"
+            f"<div style='display:flex;gap:4px'>"
+            f"<div style='flex:1;background:#eee'><div class='jerk-bar' style='width:{jw:.1f}%;background:#d62728;"
+            f"color:white;white-space:nowrap'>{r['jerk_mean']:.1f}</div></div>"
+            f"<div style='flex:1;background:#eee'><div class='success-bar' style='width:{sw:.1f}%;background:#2ca02c;"
+            f"color:white;white-space:nowrap'>{sw:.0f} %</div></div></div>")
+    out.append("</div>")
+    return "".join(out)
+
+
+class EvaluatePanel(PlayingPanel):
+    """Evaluation form, results table and bars, rollout playback.
+
+    Attributes:
+        results: ``{eval job id: results dict}`` of the finished evaluations found.
+        rows: the table rows shown.
+        rollout: the loaded rollout's arrays (``trainers.evaluate.ROLLOUT_KEYS``), or ``None``.
+        frame: the rollout frame shown.
+    """
+
+    title = "Evaluate"
+    ticker = TICKER
+
+    def build(self) -> None:
+        gui = self.server.gui
+        self.results: dict[str, dict[str, Any]] = {}
+        self.rows: list[dict[str, Any]] = []
+        self.rollout: dict[str, np.ndarray] | None = None
+        self.frame = 0
+        self.refreshes = 0
+        self._rollouts: dict[str, tuple[Path, dict[str, Any]]] = {}
+        self._ckpt_boxes: dict[str, Any] = {}
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._nodes: dict[str, Any] = {}
+
+        with gui.add_folder("New evaluation"):
+            self.ckpt_folder = gui.add_folder("Checkpoints")
+            with self.ckpt_folder:
+                self.no_ckpt = gui.add_markdown("No checkpoints in the workspace yet (train first).")
+            self.typed_ckpts = gui.add_text("More checkpoints", initial_value="", hint="Comma-separated .pt paths.")
+            self.episodes = gui.add_number("Episodes", initial_value=20, min=1, max=1000, step=1)
+            self.seed = gui.add_number("Seed", initial_value=0, min=0, step=1, hint="Episode i uses seed + i, for every checkpoint.")
+            self.max_steps = gui.add_number("Max steps", initial_value=0, min=0, step=1, hint="0 = the task's episode length.")
+            self.baseline_boxes = {b: gui.add_checkbox(f"Baseline: {b}", initial_value=b == "none") for b in BASELINES}
+            self.start_button = gui.add_button("Start evaluation")
+        self.add_status("")
+        with gui.add_folder("Results"):
+            self.table = gui.add_markdown("No finished evaluations yet.")
+            self.bars = gui.add_html(bars_html([]))
+        with gui.add_folder("Rollout playback"):
+            self.rollout_pick = gui.add_dropdown("Episode", options=(NO_ROLLOUT,), initial_value=NO_ROLLOUT)
+            self.frame_slider = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0, disabled=True)
+            self.play_button = gui.add_button("Play", disabled=True)
+            self.rollout_text = gui.add_markdown("")
+
+        self.start_button.on_click(lambda _: self._start_clicked())
+        self.rollout_pick.on_update(lambda e: e.client is not None and self._pick_rollout(self.rollout_pick.value))
+
+        @self.frame_slider.on_update
+        def _(event) -> None:
+            if event.client is not None and self.rollout is not None:
+                self.submit(self.show_frame, int(self.frame_slider.value))
+
+        @self.play_button.on_click
+        def _(_) -> None:
+            if self.playing:
+                self.stop()
+            elif self.rollout is not None:
+                self.ctx.activate(self)
+                if self.frame >= len(self.rollout["states"]) - 1:
+                    self.submit(self.show_frame, 0)
+                self._start_playing()
+
+    # --- life cycle ---------------------------------------------------------------------------------
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._loop, name="studio-eval", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        self.stop()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.refresh()
+            except Exception:  # noqa: BLE001
+                log.exception("Evaluate: refresh failed")
+            self._stop.wait(REFRESH_S)
+
+    # --- evaluation jobs ----------------------------------------------------------------------------
+    def selected_checkpoints(self) -> list[str]:
+        picked = [path for path, box in self._ckpt_boxes.items() if box.value]
+        picked += [p.strip() for p in self.typed_ckpts.value.split(",") if p.strip()]
+        return picked
+
+    def _start_clicked(self) -> None:
+        try:
+            self.start_evaluation(self.selected_checkpoints(), int(self.episodes.value), int(self.seed.value),
+                                  [b for b, box in self.baseline_boxes.items() if box.value], int(self.max_steps.value) or None)
+        except Exception as e:  # noqa: BLE001 - validation errors go to the status line
+            self.show_error(e)
+
+    def start_evaluation(self, checkpoints: list[str], episodes: int, seed: int, baselines: list[str],
+                         max_steps: int | None = None) -> list[Any]:
+        """Validate with EvalConfig's own checks and submit one eval job per baseline."""
+        from fgo_studio.errors import ConfigError
+        from trainers.evaluate import EvalConfig
+
+        if not baselines:
+            raise ConfigError(f"tick at least one baseline; available: {list(BASELINES)}")
+        missing = [c for c in checkpoints if not Path(c).expanduser().is_file()]
+        if missing:
+            raise ConfigError(f"checkpoint files not found: {missing}; tick listed ones or type existing .pt paths")
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        recs = []
+        for b in baselines:
+            name = f"eval-{stamp}-{b}"
+            cfg = {"checkpoints": list(checkpoints), "episodes": int(episodes), "seed": int(seed), "baseline": b,
+                   "out": str(self.ctx.runs_dir / name / "results.json"), "threads": 1, "max_steps": max_steps}
+            EvalConfig.from_dict(cfg)  # the config's own checks (no checkpoint, episodes < 1, ...)
+            recs.append(self.ctx.jobs.submit("eval", {"config": cfg}, name=name))
+        self.set_status(f"Started {len(recs)} evaluation job(s): " + ", ".join(md_escape(r.id) for r in recs))
+        return recs
+
+    # --- refresh (studio-eval thread) ---------------------------------------------------------------
+    def refresh(self) -> None:
+        """New checkpoints into the form; finished evaluations into the table, bars and episode list."""
+        from trainers.run_folder import read_json
+
+        self._refresh_checkpoints()
+        changed = False
+        running = []
+        for r in self.ctx.jobs.list(refresh=False):
+            if r.kind != "eval":
+                continue
+            if r.state in ("queued", "running"):
+                running.append(r.id)
+            if r.state != "finished" or r.id in self.results:
+                continue
+            try:
+                spec = read_json(Path(r.run_dir) / "spec.json", "job spec")
+                self.results[r.id] = read_json(spec["config"]["out"], "evaluation results")
+            except Exception as e:  # noqa: BLE001 - a broken results file: show why, keep going
+                log.warning("Evaluate: cannot read the results of %s: %s", r.id, e)
+                self.results[r.id] = {"checkpoints": [], "error": str(e)}
+            changed = True
+            for ci, c in enumerate(self.results[r.id].get("checkpoints", [])):
+                for ep in c.get("episodes", []):
+                    if "rollout" in ep:
+                        label = f"{r.id} · {c['policy']} #{ci} · seed {ep['seed']} · {'success' if ep['success'] else 'fail'}"
+                        self._rollouts[label] = (Path(r.run_dir) / ep["rollout"], ep)
+        if changed:
+            self.rows = [row for job, res in sorted(self.results.items(), reverse=True) for row in result_rows(job, res)]
+            with self.server.atomic():
+                self.table.content = results_markdown(self.rows) if self.rows else "No finished evaluations yet."
+                self.bars.content = bars_html(self.rows)
+                options = (NO_ROLLOUT, *sorted(self._rollouts, reverse=True))
+                current = self.rollout_pick.value
+                self.rollout_pick.options = options
+                self.rollout_pick.value = current if current in options else NO_ROLLOUT
+        if running and not (self.status and self.status.last_error):
+            self.set_status(f"Running: {', '.join(md_escape(j) for j in running)} (progress in the Train tab's job list).")
+        self.refreshes += 1
+
+    def _refresh_checkpoints(self) -> None:
+        found = [str(p) for p in find_checkpoints(self.ctx.runs_dir) if p.name == "latest.pt"]
+        new = [p for p in found if p not in self._ckpt_boxes]
+        if not new:
+            return
+        gui = self.server.gui
+        with self.ckpt_folder:
+            for p in new:
+                rel = Path(p).relative_to(self.ctx.runs_dir)
+                self._ckpt_boxes[p] = gui.add_checkbox(str(rel.parts[0]), initial_value=False, hint=str(rel))
+        self.no_ckpt.visible = False
+
+    # --- rollout playback ---------------------------------------------------------------------------
+    def _pick_rollout(self, label: str) -> None:
+        self.stop()
+        if label in self._rollouts:
+            self.compute(self.load_rollout, label)
+
+    def load_rollout(self, label: str) -> None:
+        """Read a stored episode (compute worker), then show its first frame (sim worker)."""
+        from trainers.evaluate import load_rollout
+
+        path, ep = self._rollouts[label]
+        arrays = load_rollout(path)
+        self.submit(self._install, label, arrays, ep)
+
+    def _install(self, label: str, arrays: dict[str, np.ndarray], ep: dict[str, Any]) -> None:
+        expected = self.ctx.env.get_state().shape
+        if arrays["states"].shape[1:] != expected:
+            from fgo_studio.errors import ConfigError
+
+            raise ConfigError(f"rollout {label!r} has states of shape {arrays['states'].shape[1:]}; the env needs {expected}")
+        self.rollout = arrays
+        path = arrays["eef_pos"].astype(np.float32)
+        scene = self.server.scene
+        self._nodes["path"] = scene.add_line_segments("/evaluate/executed", np.stack([path[:-1], path[1:]], axis=1),
+                                                      PATH_COLOR, thickness=0.003)
+        n = arrays["chunks"].shape[1]
+        self._nodes["chunk"] = scene.add_line_segments("/evaluate/planned", np.zeros((n - 1, 2, 3), np.float32),
+                                                       CHUNK_COLOR, thickness=0.004)
+        with self.server.atomic():
+            self.frame_slider.max = max(1, len(arrays["states"]) - 1)
+            self.frame_slider.disabled = False
+            self.play_button.disabled = False
+        self.rollout_text.content = (f"**{md_escape(label)}** · {len(arrays['actions'])} steps · "
+                                     f"{len(arrays['chunks'])} planned chunks · JerkRMS {ep.get('jerk_rms', float('nan')):.2f}")
+        self.show_frame(0)
+
+    def chunk_at(self, k: int) -> int:
+        """Index of the chunk planned last at or before control step ``k``."""
+        steps = self.rollout["chunk_steps"]
+        return int(max(0, np.searchsorted(steps, k, side="right") - 1))
+
+    def show_frame(self, k: int) -> None:
+        """Restore frame ``k`` of the rollout and draw the chunk planned for it (sim worker)."""
+        r = self.rollout
+        if r is None:
+            return
+        k = int(np.clip(k, 0, len(r["states"]) - 1))
+        self.ctx.activate(self)
+        self.ctx.env.set_state(r["states"][k])
+        self.ctx.push_scene()
+        pos = r["chunks"][self.chunk_at(k)][:, :3].astype(np.float32)
+        self._nodes["chunk"].points = np.stack([pos[:-1], pos[1:]], axis=1)
+        self.frame = k
+        self.frame_slider.value = k
+
+    def planned_points(self) -> np.ndarray:
+        """The planned chunk's segments ``(N-1, 2, 3)`` as last sent to the browsers."""
+        return np.asarray(self._nodes["chunk"].points, np.float64).copy()
+
+    def _tick(self) -> bool:
+        if self.rollout is None or self.frame >= len(self.rollout["states"]) - 1:
+            self._set_play_label("Play")
+            return False
+        self.show_frame(self.frame + 1)
+        return True
