@@ -82,3 +82,15 @@ def test_cancel_right_after_start_counts_as_cancelled(tmp_path):
     assert rec.state == "cancelled", (rec.state, rec.error)
     again = JobManager(tmp_path).get("early")  # rediscovered from job.json after a "restart"
     assert again.state == "cancelled"
+
+
+def test_bench_train_pointcloud_reference_rows():
+    p = subprocess.run([sys.executable, "-m", "fgo_studio.cli", "bench", "train", "--obs", "pointcloud", "--points", "64",
+                        "--reference", "--steps", "2", "--rounds", "2", "--warmup", "1", "--batch-size", "4",
+                        "--eval-episodes", "0", "--threads", "1", "--json"], capture_output=True, text=True, timeout=180)
+    assert p.returncode == 0, p.stderr[-2000:]
+    rec = json.loads(p.stdout.strip().splitlines()[-1])
+    assert rec["obs"] == "pointcloud" and set(rec["step_ms"]) == {"dp3", "fgo", "dp3-ref", "fgo-ref"}
+    assert rec["keep_memory"] is True and rec["threads"] == 1
+    assert rec["speedup_over_reference"]["fgo"] == rec["step_ms"]["fgo-ref"] / rec["step_ms"]["fgo"]
+    assert "two 64-point clouds" in p.stdout

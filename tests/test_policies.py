@@ -159,3 +159,25 @@ def test_invalid_configs_name_the_value():
         make_policy_config("fgo", {"point_cloud_x": (10, 4)}, 4)
     cfg = tiny_config("fgo")
     assert PolicyConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_pointnet_forward_matches_the_published_one_in_values_and_gradients():
+    """ReLU after the max-pool and max instead of amax: the same outputs and weight gradients as DP3's forward,
+    also with repeated (padding) points, whose gradient amax splits and max gives to one copy."""
+    from fgo_studio.networks.dp3_encoder import PointNetXYZ, reference_forward
+
+    torch.manual_seed(0)
+    net = PointNetXYZ((8, 16, 32), 12)
+    pts = torch.randn(5, 40, 3)
+    pts[:, 30:] = pts[:, :10]  # padded clouds repeat points
+    grads = []
+    for fwd in (PointNetXYZ.forward, reference_forward):
+        net.zero_grad()
+        out = fwd(net, pts)
+        (out * torch.linspace(-1, 1, out.numel()).reshape(out.shape)).sum().backward()
+        grads.append((out.detach(), [p.grad.clone() for p in net.parameters()]))
+    (y, g), (y_ref, g_ref) = grads
+    assert torch.equal(y, y_ref)
+    for a, b in zip(g, g_ref):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    assert any(p.abs().sum() > 0 for p in g[:2])  # the first layer did get a gradient

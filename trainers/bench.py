@@ -5,6 +5,13 @@ the same optimiser and the same number of steps, alternating in rounds so that l
 processes hits both alike. Reports samples/s for each, the FGO/DP3 step-time ratio (target
 ≤ 1.05: FGO's only training overhead is the DCT low-pass of the target and the cut-off
 embedding) and, unless ``--eval-episodes 0``, evaluation episodes per minute on Lift.
+
+``--obs pointcloud`` times DP3's published observation (two 512-point clouds, 16-D
+proprioception, two observation steps), where the PointNet encoder dominates the step.
+``--reference`` adds DP3 and FGO rows whose PointNet runs the published forward
+(``fgo_studio.networks.dp3_encoder.reference_forward``) in the same rounds: the before/after of
+the encoder's faster forward, with the same weights and the same values. Freed large buffers are
+kept by ``malloc`` for every row unless ``--no-keep-memory`` (that setting is per process).
 """
 
 from __future__ import annotations
@@ -22,6 +29,14 @@ class BenchTrainArgs:
     """Measure training samples/s of DP3 and FGO, their step-time ratio, and eval episodes/min."""
 
     preset: Literal["cpu-small", "paper"] = "cpu-small"
+    obs: Literal["lowdim", "pointcloud"] = "lowdim"
+    """lowdim: agent_pos (16) + object_state (10); pointcloud: agent_pos + two 512-point clouds."""
+    points: int = 512
+    """Points per cloud with --obs pointcloud."""
+    reference: bool = False
+    """Also time DP3 and FGO with the published PointNet forward (before/after; --obs pointcloud)."""
+    keep_memory: bool = True
+    """Let malloc keep freed large buffers (fgo_studio.cpu.keep_freed_memory), as training does."""
     batch_size: int = 64
     steps: int = 60
     """Timed steps per policy (after warm-up)."""
@@ -38,14 +53,25 @@ class BenchTrainArgs:
     """Also print one machine-readable JSON line (the last line of stdout)."""
 
 
-def _synthetic_batch(batch_size: int, horizon: int, n_obs: int, seed: int):
+CLOUD_KEYS = ("point_cloud_frontview", "point_cloud_robot0_eye_in_hand")
+
+
+def obs_shapes_for(obs: str, points: int = 512) -> dict[str, tuple[int, ...]]:
+    """Observation shapes of the benchmark: Lift's low-dim keys, or proprioception plus two clouds."""
+    if obs == "pointcloud":
+        return {"agent_pos": (16,), **{k: (points, 3) for k in CLOUD_KEYS}}
+    return {"agent_pos": (16,), "object_state": (10,)}
+
+
+def _synthetic_batch(batch_size: int, horizon: int, n_obs: int, seed: int, shapes: dict[str, tuple[int, ...]] | None = None):
     import torch
 
+    shapes = shapes or obs_shapes_for("lowdim")
     g = torch.Generator().manual_seed(seed)
     t = torch.linspace(0, 1, horizon)
     action = torch.sin(6.28 * t[None, :, None] * torch.rand(batch_size, 1, 10, generator=g)) + 0.1 * torch.randn(
         batch_size, horizon, 10, generator=g)
-    obs = {"agent_pos": torch.randn(batch_size, n_obs, 16, generator=g), "object_state": torch.randn(batch_size, n_obs, 10, generator=g)}
+    obs = {k: torch.randn(batch_size, n_obs, *s, generator=g) for k, s in shapes.items()}
     return {"obs": obs, "action": action}
 
 
@@ -58,29 +84,39 @@ def main(argv: list[str], prog: str) -> int:
     from fgo_studio.policies import make_policy
     from trainers.distributed import resolve_device
 
+    from fgo_studio.cpu import keep_freed_memory
+    from fgo_studio.networks import dp3_encoder
+
     dev = resolve_device(args.device)
     if args.threads:
         torch.set_num_threads(args.threads)
-    shapes = {"agent_pos": (16,), "object_state": (10,)}
-    batch = _synthetic_batch(args.batch_size, 16, 2, 0)
+    kept = keep_freed_memory() if args.keep_memory else False
+    shapes = obs_shapes_for(args.obs, args.points)
+    batch = _synthetic_batch(args.batch_size, 16, 2, 0, shapes)
     batch = {"obs": {k: v.to(dev) for k, v in batch["obs"].items()}, "action": batch["action"].to(dev)}
     stats = {"action": {"min": -np.ones(10), "max": np.ones(10)},
-             **{k: {"min": -3 * np.ones(s[0]), "max": 3 * np.ones(s[0])} for k, s in shapes.items()}}
+             **{k: {"min": -3 * np.ones(s[-1]), "max": 3 * np.ones(s[-1])} for k, s in shapes.items()}}
+    names = ["dp3", "fgo"] + (["dp3-ref", "fgo-ref"] if args.reference and args.obs == "pointcloud" else [])
     setups = {}
-    for name in ("dp3", "fgo"):
+    for name in names:
         torch.manual_seed(0)
-        pol = make_policy(make_policy_config(name, shapes, 10, preset=args.preset))
+        pol = make_policy(make_policy_config(name.removesuffix("-ref"), shapes, 10, preset=args.preset))
         pol.set_normalizer_stats(stats)
         pol.to(dev).train()
         opt = torch.optim.AdamW(pol.parameters(), lr=1e-4, betas=(0.95, 0.999), weight_decay=1e-6)
         setups[name] = (pol, opt, torch.Generator(device=dev).manual_seed(0))
+    fast_forward = dp3_encoder.PointNetXYZ.forward
 
     def step(name: str) -> None:
         pol, opt, g = setups[name]
-        loss = pol.compute_loss(batch, generator=g)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+        dp3_encoder.PointNetXYZ.forward = dp3_encoder.reference_forward if name.endswith("-ref") else fast_forward
+        try:
+            loss = pol.compute_loss(batch, generator=g)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        finally:
+            dp3_encoder.PointNetXYZ.forward = fast_forward
 
     def sync() -> None:
         if dev.type == "cuda":
@@ -89,11 +125,11 @@ def main(argv: list[str], prog: str) -> int:
     for name in setups:
         for _ in range(args.warmup):
             step(name)
-    times = {"dp3": 0.0, "fgo": 0.0}
+    times = {k: 0.0 for k in names}
     per_round = max(1, args.steps // args.rounds)
     n = per_round * args.rounds
     for r in range(args.rounds):
-        order = ("dp3", "fgo") if r % 2 == 0 else ("fgo", "dp3")
+        order = names if r % 2 == 0 else names[::-1]
         for name in order:
             sync()
             t0 = time.perf_counter()
@@ -104,6 +140,7 @@ def main(argv: list[str], prog: str) -> int:
     step_ms = {k: 1e3 * v / n for k, v in times.items()}
     sps = {k: args.batch_size * n / v for k, v in times.items()}
     ratio = step_ms["fgo"] / step_ms["dp3"]
+    speedup = {k: step_ms[f"{k}-ref"] / step_ms[k] for k in ("dp3", "fgo") if f"{k}-ref" in step_ms}
 
     eps_per_min = None
     if args.eval_episodes > 0:
@@ -111,7 +148,7 @@ def main(argv: list[str], prog: str) -> int:
         from trainers.evaluate import evaluate_policy
 
         pol = setups["fgo"][0].eval()
-        env = make_env("lift", obs_mode="lowdim", seed=0)
+        env = make_env("lift", obs_mode=args.obs, seed=0)
         try:
             t0 = time.perf_counter()
             evaluate_policy(pol, env, list(range(args.eval_episodes)), max_steps=args.eval_max_steps)
@@ -119,17 +156,22 @@ def main(argv: list[str], prog: str) -> int:
         finally:
             env.close()
 
-    print(f"bench train: preset {args.preset}, batch {args.batch_size}, {n} timed steps each, device {dev}, "
-          f"torch threads {torch.get_num_threads()}")
+    obs_desc = (f"two {args.points}-point clouds + agent_pos" if args.obs == "pointcloud" else "lowdim") + ", 2 obs steps"
+    print(f"bench train: preset {args.preset}, obs {obs_desc}, batch {args.batch_size}, {n} timed steps each, "
+          f"device {dev}, torch threads {torch.get_num_threads()}, malloc keeps freed buffers: {kept}")
     print(f"{'policy':<8} {'step (ms)':>10} {'samples/s':>10}")
-    for k in ("dp3", "fgo"):
+    for k in names:
         print(f"{k:<8} {step_ms[k]:>10.1f} {sps[k]:>10.1f}")
     print(f"FGO/DP3 step-time ratio: {ratio:.3f} (target <= 1.05)")
+    for k, v in speedup.items():
+        print(f"{k.upper()} speed-up over the published PointNet forward ({k}-ref): {v:.2f}x")
     if eps_per_min is not None:
-        print(f"evaluation (FGO, Lift lowdim, {args.eval_max_steps} steps max): {eps_per_min:.2f} episodes/min")
+        print(f"evaluation (FGO, Lift {args.obs}, {args.eval_max_steps} steps max): {eps_per_min:.2f} episodes/min")
     if args.json:
         print(json.dumps({
-            "bench": "train", "preset": args.preset, "batch_size": args.batch_size, "steps": n, "device": str(dev),
+            "bench": "train", "preset": args.preset, "obs": args.obs, "batch_size": args.batch_size, "steps": n, "device": str(dev),
+            "threads": torch.get_num_threads(), "keep_memory": kept, "step_ms": step_ms,
+            "speedup_over_reference": speedup,
             "dp3_step_ms": step_ms["dp3"], "fgo_step_ms": step_ms["fgo"], "dp3_samples_per_s": sps["dp3"],
             "fgo_samples_per_s": sps["fgo"], "fgo_dp3_step_ratio": ratio, "eval_episodes_per_min": eps_per_min,
             "eval_max_steps": args.eval_max_steps if eps_per_min is not None else None,

@@ -17,6 +17,13 @@ class PointNetXYZ(nn.Module):
     """DP3's PointNet: per-point ``Linear+LayerNorm+ReLU`` stack, max-pool, projection with LayerNorm.
 
     ``(B, P, 3) → (B, out_dim)``.
+
+    The forward pass computes exactly DP3's ``max_P ReLU(LN(W x))`` but applies the last ReLU
+    after the max-pool (``ReLU`` is monotone, so ``max ∘ ReLU = ReLU ∘ max``), which skips a
+    ReLU and its backward over the largest per-point tensor, and pools with ``max`` (its
+    backward scatters to the arg-max instead of comparing every point with the maximum, as
+    ``amax``'s does). Ties (repeated padding points) get the whole gradient at one copy instead
+    of shares; the weight gradients are the same sum. The parameters are unchanged.
     """
 
     def __init__(self, hidden: tuple[int, ...], out_dim: int) -> None:
@@ -30,7 +37,19 @@ class PointNetXYZ(nn.Module):
         self.projection = nn.Sequential(nn.Linear(c, out_dim), nn.LayerNorm(out_dim))
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
-        return self.projection(self.mlp(points).amax(dim=-2))
+        layers = list(self.mlp)
+        last_relu = bool(layers) and isinstance(layers[-1], nn.ReLU)
+        h = points
+        for layer in layers[:-1] if last_relu else layers:
+            h = layer(h)
+        h = h.max(dim=-2).values
+        return self.projection(torch.relu(h) if last_relu else h)
+
+
+def reference_forward(net: PointNetXYZ, points: torch.Tensor) -> torch.Tensor:
+    """DP3's PointNet forward written as published (``amax`` over ``ReLU(LN(·))``): the check and the
+    benchmark baseline for :meth:`PointNetXYZ.forward`."""
+    return net.projection(net.mlp(points).amax(dim=-2))
 
 
 class DP3Encoder(nn.Module):
