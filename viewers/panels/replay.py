@@ -1,7 +1,9 @@
 """The "Replay" panel: open a zarr dataset, pick an episode, scrub or play its frames.
 
-Each frame restores the stored ``state`` (``env.set_state``) and redraws the scene, so a replay
-shows exactly what was recorded, independent of the controller. A missing, corrupt or
+Each frame restores the stored ``sim_state`` (``env.set_state``) and redraws the scene, so a replay
+shows exactly what was recorded, independent of the controller. A dataset without a simulator
+state (DP3's own zarrs) replays without the simulator: each frame shows its point cloud (with
+``pc_color`` when present) in the scene instead. A missing, corrupt or
 mismatched dataset shows its error in the panel; the server keeps serving.
 """
 
@@ -11,11 +13,14 @@ import os
 
 import numpy as np
 
+from fgo_studio.config import is_point_cloud_key
 from fgo_studio.data.schema import SIM_STATE_KEY
 from fgo_studio.errors import DatasetError
 from viewers.panels.base import PlayingPanel, md_escape
 
 TICKER = "replay"
+CLOUD_NODE = "/replay/point_cloud"
+"""Scene node of the point cloud shown when a dataset has no simulator state."""
 
 
 class ReplayPanel(PlayingPanel):
@@ -24,7 +29,9 @@ class ReplayPanel(PlayingPanel):
     Attributes (written on the worker thread):
         store: the open :class:`~fgo_studio.data.store.ReplayStore`, or ``None``.
         episode: index of the loaded episode.
-        states: ``(T, S)`` float64 states of the loaded episode.
+        states: ``(T, S)`` float64 states of the loaded episode (``(T, 0)`` when it has none).
+        clouds, colors: ``(T, P, 3)`` points and uint8 colours shown instead when the dataset has
+            no simulator state (DP3's own zarrs), else ``None``.
         frame: index of the frame shown.
     """
 
@@ -39,6 +46,10 @@ class ReplayPanel(PlayingPanel):
         self.store = None
         self.episode = 0
         self.states = np.zeros((0, 0))
+        self.cloud_key: str | None = None  # the cloud shown when the dataset has no simulator state
+        self.clouds: np.ndarray | None = None  # (T, P, 3) when replaying without the simulator
+        self.colors: np.ndarray | None = None  # (T, P, 3) uint8
+        self._cloud_node = None
         self.frame = 0
         self._want_frame: int | None = None
         self.path_input = gui.add_text("Dataset", initial_value=self._initial, hint="Path of a zarr dataset folder.")
@@ -92,13 +103,21 @@ class ReplayPanel(PlayingPanel):
         self.set_status(f"Opening {md_escape(path)} …")
         store = ReplayStore.open(path, mode="r")
         try:
+            self.cloud_key = None
+            clouds = sorted(k for k in store.keys() if is_point_cloud_key(k))
+            if SIM_STATE_KEY not in store.keys() and (clouds or store.format == "dp3"):
+                # no simulator state (DP3's own zarrs): replay its point clouds alone
+                if not clouds:
+                    raise DatasetError(f"dataset {path!r} has neither a {SIM_STATE_KEY!r} key (simulator state) nor a point cloud "
+                                       f"to replay; keys: {store.keys()}")
+                self.cloud_key = clouds[0]
             task = store.attrs.get("task")
-            if task != self.ctx.env.spec.name:
+            if self.cloud_key is None and task != self.ctx.env.spec.name:
                 raise DatasetError(
                     f"dataset {path!r} is for task {task!r} but the studio runs {self.ctx.env.spec.name!r}; "
                     f"restart with --task {task}"
                 )
-            if SIM_STATE_KEY not in store.keys():
+            if self.cloud_key is None and store.n_episodes and SIM_STATE_KEY not in store.keys():
                 raise DatasetError(f"dataset {path!r} has no {SIM_STATE_KEY!r} key (simulator state) to replay; keys: {store.keys()}")
             if store.n_episodes == 0:
                 raise DatasetError(f"dataset {path!r} has no episodes yet")
@@ -117,6 +136,11 @@ class ReplayPanel(PlayingPanel):
         if not 0 <= i < store.n_episodes:
             raise DatasetError(f"episode must be in [0, {store.n_episodes - 1}], got {i}")
         sl = store.episode_slice(i)
+        if self.cloud_key is not None:
+            self._load_clouds(store, i, sl)
+            return
+        self.clouds = self.colors = None
+        self._remove_cloud()
         states = np.asarray(store.read(SIM_STATE_KEY, sl.start, sl.stop), dtype=np.float64)
         expected = self.ctx.env.get_state().shape
         if states.ndim != 2 or states.shape[1:] != expected:
@@ -128,9 +152,39 @@ class ReplayPanel(PlayingPanel):
         self._set_enabled(True)
         self.show_frame(0)
 
+    def _load_clouds(self, store, i: int, sl: slice) -> None:
+        clouds = np.asarray(store.read(self.cloud_key, sl.start, sl.stop), dtype=np.float32)
+        colors = None
+        color_key = "pc_color" + self.cloud_key[len("point_cloud"):]
+        if color_key in store.keys():
+            c = np.asarray(store.read(color_key, sl.start, sl.stop), dtype=np.float32)[..., :3]
+            if c.shape[-1] == 3:
+                colors = np.clip(c if c.max() > 1.0 else c * 255.0, 0, 255).astype(np.uint8)
+        if colors is None:
+            colors = np.broadcast_to(np.array([40, 110, 220], np.uint8), clouds.shape).copy()
+        self.episode, self.clouds, self.colors = i, clouds, colors
+        self.states = np.zeros((len(clouds), 0))  # frame count; there is no simulator state
+        with self.server.atomic():
+            self.episode_input.value = i
+            self.frame_slider.max = max(1, len(clouds) - 1)
+        self._set_enabled(True)
+        self.show_frame(0)
+
+    def _remove_cloud(self) -> None:
+        if self._cloud_node is not None:
+            self._cloud_node.remove()
+            self._cloud_node = None
+
     def show_frame(self, k: int) -> None:
         """Restore frame ``k`` of the loaded episode into the env and the scene (worker thread)."""
         k = int(np.clip(k, 0, len(self.states) - 1))
+        if self.clouds is not None:  # no simulator state: draw the frame's cloud
+            self._cloud_node = self.server.scene.add_point_cloud(CLOUD_NODE, points=self.clouds[k], colors=self.colors[k],
+                                                                 point_size=0.006)
+            self.frame = k
+            self.frame_slider.value = k
+            self.refresh()
+            return
         self.ctx.activate(self)
         self.ctx.env.set_state(self.states[k])
         self.frame = k
@@ -165,6 +219,8 @@ class ReplayPanel(PlayingPanel):
         self._close_store()
 
     def _close_store(self) -> None:
+        self._remove_cloud()
+        self.clouds = self.colors = None
         if self.store is not None:
             self.store.close()
             self.store = None
@@ -180,6 +236,7 @@ class ReplayPanel(PlayingPanel):
             return
         name = md_escape(os.path.basename(os.path.normpath(store.path)))
         self.set_status(
-            f"**{name}** · {store.n_episodes} episodes · task `{store.attrs.get('task')}`  \n"
+            f"**{name}** · {store.n_episodes} episodes · task `{store.attrs.get('task')}`"
+            + (f" · `{self.cloud_key}` without the simulator (no simulator state)" if self.clouds is not None else "") + "  \n"
             f"Episode **{self.episode}** · frame **{self.frame}** / {len(self.states) - 1}"
         )
