@@ -123,3 +123,17 @@ def test_migrate_survives_sigkill(tmp_path, kill_after):
     assert sorted(n for n in os.listdir(p / "data") if not n.startswith(".")) == sorted(["action", "agent_pos", "point_cloud_front", SIM_STATE_KEY])
     assert not (p / ".migrate.json").exists()
     assert json.load(open(p / ".zattrs"))["migrated_from"] == 1
+
+
+def test_migrate_cli(tmp_path, capsys):
+    from fgo_studio.cli import main
+
+    p = tmp_path / "old.zarr"
+    eps = make_schema1(p)
+    assert main(["dataset", "migrate", str(p)]) == 0
+    assert "migrated schema 1 -> 2" in capsys.readouterr().out
+    assert _check_values(p, eps) == 2
+    assert main(["dataset", "migrate", str(p)]) == 0
+    assert "already schema 2" in capsys.readouterr().out
+    assert main(["dataset", "migrate", str(tmp_path / "nope.zarr")]) == 2
+    assert "no dataset at" in capsys.readouterr().err

@@ -188,3 +188,15 @@ def test_robomimic_cannot_compile_model_is_reported(robomimic_file, tmp_path):
     r = import_robosuite(broken, tmp_path / "b.zarr", obs_mode="lowdim", progress=False)
     assert r["model_notes"]["demo_0"].startswith("cannot rebuild the scene from model_file")
     assert "FGO Studio's model" in r["model_notes"]["demo_0"]
+
+
+def test_import_cli_reports_actions_models_and_splits(robomimic_file, tmp_path, capsys):
+    from fgo_studio.cli import main
+
+    path, _ = robomimic_file
+    assert main(["dataset", "import-robosuite", str(path), str(tmp_path / "c.zarr"), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "3 episodes of task 'lift'" in out
+    assert "actions: action_dict (abs_pos, abs_rot, gripper) (3 demos)" in out
+    assert "model: scene rebuilt from model_file (it differs from FGO Studio's model) (1 demos: demo_2)" in out
+    assert "splits: train (2 episodes), valid (1 episodes)" in out

@@ -71,10 +71,10 @@ class RenderConfig:
 
 @dataclass(frozen=True)
 class ImportConfig:
-    """Import a robosuite demo.hdf5 (collect_human_demonstrations) into a zarr dataset."""
+    """Import a robosuite demo.hdf5 (collect_human_demonstrations) or a robomimic hdf5 into a zarr dataset."""
 
     demo: tyro.conf.Positional[str]
-    """robosuite demo.hdf5 file."""
+    """robosuite demo.hdf5 or robomimic hdf5 file."""
     out: tyro.conf.Positional[str]
     """Dataset folder to create (or resume)."""
     obs: Literal["lowdim", "pointcloud", "none"] = "lowdim"
@@ -222,4 +222,10 @@ def import_main(argv: list[str], prog: str) -> int:
 
     r = import_robosuite(cfg.demo, cfg.out, obs_mode=cfg.obs, progress=cfg.progress)
     print(f"{r['path']}: {r['n_episodes']} episodes of task {r['task']!r} ({r['new_episodes']} new)")
+    for what, per_demo in (("actions", r["action_source"]), ("model", r["model_notes"])):
+        for note in sorted(set(per_demo.values())):
+            demos = [d for d, v in per_demo.items() if v == note]
+            print(f"{what}: {note} ({len(demos)} demos{': ' + ', '.join(demos[:5]) if len(demos) < len(per_demo) else ''})")
+    if r["splits"]:
+        print("splits: " + ", ".join(f"{k} ({len(v)} episodes)" for k, v in sorted(r["splits"].items())))
     return 0
