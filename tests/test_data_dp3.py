@@ -175,3 +175,19 @@ def test_dp3_zarr_trains(dp3_zarr, tmp_path, policy):
     run = json.load(open(tmp_path / policy / "config.json"))
     assert run["obs_keys"] == ["agent_pos", "point_cloud"] and run["task"] == DP3_TASK
     assert dict(map(tuple, run["policy"]["obs_shapes"])) == {"agent_pos": [9], "point_cloud": [16, 3]}
+
+
+def test_dp3_zarr_evaluation_needs_a_simulator(dp3_zarr, tmp_path):
+    from trainers.train import train
+    from trainers.train_config import TrainConfig
+
+    path, _ = dp3_zarr
+    cfg = TrainConfig(dataset=str(path), out=str(tmp_path / "e"), steps=4, batch_size=4, down_dims=(16, 32), eval_every=2,
+                      device="cpu", threads=1)
+    with pytest.raises(DatasetError, match=r"--eval-every \(evaluation in the simulator\) needs a simulator state"):
+        train(cfg, progress=False)
+    assert not (tmp_path / "e" / "checkpoints").exists()
+    from fgo_studio.data.sim_env import make_dataset_env
+
+    with pytest.raises(DatasetError, match="no 'sim_state'"):
+        make_dataset_env(DP3_TASK)

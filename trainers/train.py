@@ -200,6 +200,7 @@ class Trainer:
 
     def _setup_data(self) -> None:
         """Dataset, train/val windows, statistics and batch order (checked before the run folder is created)."""
+        from fgo_studio.data.schema import DP3_TASK, NO_SIM_STATE
         from fgo_studio.data.store import ReplayStore
         from fgo_studio.data.windows import WindowDataset, compute_stats, dataset_splits
 
@@ -209,6 +210,8 @@ class Trainer:
         store = ReplayStore.open(cfg.dataset, mode="r")
         if store.n_episodes < 1:
             raise DatasetError(f"dataset {cfg.dataset!r} has no episodes")
+        if cfg.eval_every and store.attrs.get("task") == DP3_TASK:  # before any step: evaluation needs the simulator
+            raise DatasetError(NO_SIM_STATE.format(what="--eval-every (evaluation in the simulator)", path=repr(cfg.dataset)))
         self.store = store
         self.keys = select_obs_keys(store.keys(), cfg)
         # the dataset's own splits (robomimic's mask/train, mask/valid) when it has them
