@@ -9,9 +9,11 @@ All functions take one chunk of shape ``(N, D)`` (numpy) and a dimension ``dim``
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
-from fgo_studio.frequency import dct, haar_decompose
+from fgo_studio.frequency import dct, haar_components, haar_decompose
 from fgo_studio.metrics import CONTROL_DT, atv, jerk_rms
 
 
@@ -48,10 +50,26 @@ def haar_band_names(n: int) -> list[str]:
     return [f"A{level}"] + [f"D{j}" for j in range(level, 0, -1)]
 
 
+@functools.lru_cache(maxsize=8)
+def haar_matrices(n: int) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+    """Haar analysis as matrices for length-``n`` chunks: ``(W_j, P_j)`` per band (coarse first).
+
+    ``W_j`` (n_j, n) gives band j's coefficients (:func:`fgo_studio.frequency.haar_decompose`),
+    ``P_j`` (n, n) its component in signal space (:func:`fgo_studio.frequency.haar_components`).
+    Both are linear, so one matmul replaces PyWavelets' per-call overhead when scrubbing.
+    """
+    eye = np.eye(n)
+    W = tuple(np.ascontiguousarray(c) for c in haar_decompose(eye))  # column k = coefficients of e_k
+    P = tuple(np.ascontiguousarray(c) for c in haar_components(eye))
+    return W, P
+
+
 def haar_levels(x: np.ndarray, dim: int | None = None) -> list[np.ndarray]:
     """Multilevel Haar coefficients ``[cA_L, cD_L, ..., cD_1]`` of ``dim`` (or, for ``None``, the
     energy ``Σ_d c²`` per coefficient position)."""
-    coeffs = haar_decompose(_chunk(x))
+    a = _chunk(x)
+    W, _ = haar_matrices(a.shape[0])
+    coeffs = [w @ a for w in W]
     if dim is None:
         return [(c**2).sum(axis=1) for c in coeffs]
     return [c[:, dim] for c in coeffs]
@@ -59,8 +77,16 @@ def haar_levels(x: np.ndarray, dim: int | None = None) -> list[np.ndarray]:
 
 def haar_energy(x: np.ndarray, dim: int | None = None) -> np.ndarray:
     """(L+1,) energy per Haar band (approximation first); sums to the chunk's energy (orthonormal Haar)."""
-    coeffs = haar_decompose(_chunk(x))
-    return np.array([float((c**2).sum()) if dim is None else float((c[:, dim] ** 2).sum()) for c in coeffs])
+    a = _chunk(x)
+    W, _ = haar_matrices(a.shape[0])
+    return np.array([float(((w @ a) ** 2).sum()) if dim is None else float(((w @ a[:, dim]) ** 2).sum()) for w in W])
+
+
+def haar_signal_components(x: np.ndarray, dim: int) -> list[np.ndarray]:
+    """Haar components of dimension ``dim`` in signal space, approximation first; they sum to ``x[:, dim]``."""
+    a = _chunk(x)
+    _, P = haar_matrices(a.shape[0])
+    return [p @ a[:, dim] for p in P]
 
 
 def chunk_metrics(chunk: np.ndarray, dt: float = CONTROL_DT) -> dict[str, float]:

@@ -11,9 +11,11 @@ index's slot.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
-from viewers.chunk_views import chunk_metrics, dct_energy, energy_above, haar_band_names, haar_energy
+from viewers.chunk_views import dct_energy, energy_above, haar_band_names, haar_energy, haar_signal_components
 
 BAR_HALF_WIDTH = 0.4
 """Half the width of an index's slot that its bars use."""
@@ -66,10 +68,8 @@ def spectrum_values(t, step: int, dim: int | None) -> dict[str, np.ndarray]:
 def haar_curves(t, step: int, dim: int, chunk: str = "x0_hat") -> tuple[np.ndarray, ...]:
     """``(n, A_L, D_L, ..., D_1)``: the chunk's Haar components of ``dim`` in signal space (action
     units); they sum to the chunk's curve."""
-    from fgo_studio.frequency import haar_components
-
-    comps = haar_components(t.action[chunk][step].astype(np.float64))
-    return (np.arange(t.horizon, dtype=np.float64), *(c[:, dim] for c in comps))
+    comps = haar_signal_components(t.action[chunk][step], dim)
+    return (np.arange(t.horizon, dtype=np.float64), *comps)
 
 
 def branch_curves(t, step: int, dim: int) -> tuple[np.ndarray, ...]:
@@ -90,16 +90,22 @@ def schedule_curves(t, step: int) -> tuple[np.ndarray, ...]:
 
 def kfc_curve(cfg, timestep: int) -> tuple[np.ndarray, ...]:
     """``(k, f_max(k), marker)`` over training timesteps ``0..K−1``; the marker spikes at the step's ``t``."""
+    K = cfg.scheduler.num_train_timesteps
+    g = cfg.guidance
+    fmax = _kfc_bound(K, g.f_base, cfg.horizon, g.kfc_beta)
+    mark = np.where(np.arange(K) == int(timestep), float(cfg.horizon), 0.0)
+    return np.arange(K, dtype=np.float64), fmax, mark
+
+
+@functools.lru_cache(maxsize=16)
+def _kfc_bound(K: int, f_base: int, horizon: int, beta: float) -> np.ndarray:
     import torch
 
     from fgo_studio.schedules import kfc_upper_bound
 
-    K = cfg.scheduler.num_train_timesteps
-    k = torch.arange(K)
-    g = cfg.guidance
-    fmax = kfc_upper_bound(k, K, g.f_base, cfg.horizon, g.kfc_beta).double().numpy()
-    mark = np.where(np.arange(K) == int(timestep), float(cfg.horizon), 0.0)
-    return np.arange(K, dtype=np.float64), fmax, mark
+    out = kfc_upper_bound(torch.arange(K), K, f_base, horizon, beta).double().numpy()
+    out.setflags(write=False)
+    return out
 
 
 def band_markdown(horizon: int, f_base: int, f_t: int, omega: float) -> str:
@@ -120,31 +126,40 @@ def step_numbers(pair, step: int, dim: int | None) -> dict[str, dict[str, float]
     return out
 
 
-def numbers_markdown(pair, step: int, dim: int | None) -> str:
+def numbers_markdown(pair, step: int, dim: int | None, nums: dict | None = None) -> str:
     """The Numbers section: this step's values and the final chunks' metrics, DP3 beside FGO."""
     from viewers.chunk_views import chunk_distance
 
-    nums = step_numbers(pair, step, dim)
+    nums = nums or step_numbers(pair, step, dim)
     d, f = pair.dp3, pair.fgo
-    md, mf = chunk_metrics(d.final_action), chunk_metrics(f.final_action)
-    bands = haar_band_names(f.horizon)
+    md, mf = d.final_metrics, f.final_metrics
     s = min(step, d.n_steps - 1, f.n_steps - 1)
     rows = [
         "| | DP3 | FGO |", "|---|---|---|",
-        f"| weights | {_short(d.label)} | {_short(f.label)} |",
         f"| t | {nums['dp3']['t']} | {nums['fgo']['t']} |",
         f"| f_t | {nums['dp3']['f_t']} | {nums['fgo']['f_t']} |",
         f"| ω_t | {nums['dp3']['omega']:.3f} | {nums['fgo']['omega']:.3f} |",
-        f"| energy of x_t above f_t | {nums['dp3']['energy_above']:.1%} | {nums['fgo']['energy_above']:.1%} |",
-        "| Haar energy of x̂0 (" + " ".join(bands) + ") | " + " ".join(f"{v:.2f}" for v in nums["dp3"]["haar_x0"]) + " | "
-        + " ".join(f"{v:.2f}" for v in nums["fgo"]["haar_x0"]) + " |",
-        f"| ATV of final chunk | {md['atv']:.4f} | {mf['atv']:.4f} |",
-        f"| JerkRMS of final positions (m/s³) | {md['jerk_rms']:.2f} | {mf['jerk_rms']:.2f} |",
-        f"| network evaluations | {d.n_network_evaluations} | {f.n_network_evaluations} |",
+        f"| x_t energy ≥ f_t | {nums['dp3']['energy_above']:.1%} | {nums['fgo']['energy_above']:.1%} |",
+        f"| final ATV | {md['atv']:.4f} | {mf['atv']:.4f} |",
+        f"| final JerkRMS (m/s³) | {md['jerk_rms']:.1f} | {mf['jerk_rms']:.1f} |",
+        f"| network evals | {d.n_network_evaluations} | {f.n_network_evaluations} |",
         f"| trace time (s) | {d.seconds:.2f} | {f.seconds:.2f} |",
     ]
-    rows.append(f"\n‖x̂0 FGO − DP3‖ at this step **{chunk_distance(f.action['x0_hat'][s], d.action['x0_hat'][s]):.4f}**, "
-                f"final **{chunk_distance(f.final_action, d.final_action):.4f}** (action units)")
+    rows.append(f"\nweights: DP3 {_short(d.label)} · FGO {_short(f.label)}  \n"
+                f"‖x̂0 FGO − DP3‖ (action units): this step **{chunk_distance(f.action['x0_hat'][s], d.action['x0_hat'][s]):.4f}**, "
+                f"final **{chunk_distance(f.final_action, d.final_action):.4f}**  \n"
+                "ATV over all dims of the final chunk; JerkRMS of its positions (dims 0–2) at 20 Hz.")
+    return "\n".join(rows)
+
+
+def haar_markdown(pair, step: int, dim: int | None, nums: dict | None = None) -> str:
+    """Energy per Haar band of x̂0 and x_t (normalised units) for both policies at this step."""
+    nums = nums or step_numbers(pair, step, dim)
+    bands = haar_band_names(pair.fgo.horizon)
+    rows = ["| energy | " + " | ".join(bands) + " |", "|---|" + "---|" * len(bands)]
+    for p in ("dp3", "fgo"):
+        for c, key in (("x̂0", "haar_x0"), ("x_t", "haar_xt")):
+            rows.append(f"| {p.upper()} {c} | " + " | ".join(f"{v:.2f}" for v in nums[p][key]) + " |")
     return "\n".join(rows)
 
 

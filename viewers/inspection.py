@@ -14,6 +14,7 @@ the 3-D paths and per-dimension plots). The per-step views are plain numpy funct
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 from dataclasses import dataclass, field
@@ -278,6 +279,13 @@ class PolicyTrace:
     @property
     def n_network_evaluations(self) -> int:
         return self.trace.n_network_evaluations
+
+    @functools.cached_property
+    def final_metrics(self) -> dict[str, float]:
+        """:func:`viewers.chunk_views.chunk_metrics` of the final chunk (computed once)."""
+        from viewers.chunk_views import chunk_metrics
+
+        return chunk_metrics(self.final_action)
 
 
 @dataclass

@@ -123,6 +123,7 @@ class InspectPanel(Panel):
             from viewers.chunk_views import haar_band_names
 
             bands = haar_band_names(16)
+            self.haar_md = gui.add_markdown("")
             for p in POLICIES:
                 self.plots[p]["haar"] = self._uplot(f"{p.upper()} Haar components of x̂0 (action units)", "chunk index", bands)
         with tabs.add_tab("Bands"):
@@ -390,7 +391,8 @@ class InspectPanel(Panel):
                         visible = show_p and self.chunk_toggles[c].value
                         path.points = np.stack([pts[:-1], pts[1:]], axis=1)
                         colors = np.tile(np.asarray(path_color(p, c), np.uint8), (len(pts), 1))
-                        colors[ex] = COLORS["executed"]
+                        if c == "x0_hat":  # the part the controller executes, [To−1, To−1+Ta)
+                            colors[ex] = COLORS["executed"]
                         nodes.points, nodes.colors = pts, colors
                         path.visible = nodes.visible = visible
                     plots = self.plots[p]
@@ -405,16 +407,22 @@ class InspectPanel(Panel):
                 self.schedule_plot.data = (sched[0], sched[1], sched[2], dp3_ft, sched[3])
                 self.kfc_plot.data = ip.kfc_curve(_cfg_of(f), int(f.timesteps[sf]))
                 self.band_md.content = "**FGO bands at this step**  \n" + ip.band_markdown(f.horizon, f.f_base, int(f.cutoffs[sf]), float(f.weights[sf]))
-                self.numbers_md.content = ip.numbers_markdown(tp, step, sd)
+                nums = ip.step_numbers(tp, step, sd)
+                self.numbers_md.content = ip.numbers_markdown(tp, step, sd, nums)
+                self.haar_md.content = ip.haar_markdown(tp, step, sd, nums)
                 self.step_md.content = self._step_text(tp, step)
         self.render_ms.append((time.perf_counter() - t0) * 1e3)
 
     def _step_text(self, tp, step: int) -> str:
+        from viewers.chunk_views import energy_above
+
         lines = [f"Step **{step}** / {tp.n_steps - 1}"]
         for p, t in tp.traces.items():
             s = min(step, t.n_steps - 1)
+            above = energy_above(t.normalised["x_t"][s], t.cutoffs[s], self.spectrum_dim())
             lines.append(f"{p.upper()}: t = {int(t.timesteps[s])} · f_t = **{int(t.cutoffs[s])}** · "
-                         f"ω_t = **{float(t.weights[s]):.3f}** · {md_escape(_weights_label(t.label))}")
+                         f"ω_t = **{float(t.weights[s]):.3f}** · x_t energy ≥ f_t {above:.1%} · "
+                         f"{md_escape(_weights_label(t.label))}")
         return "  \n".join(lines)
 
 
