@@ -119,7 +119,7 @@ def test_export_refusals(recorded, tmp_path):
 def test_fps_indices_spread_and_pad():
     pts = np.zeros((1, 5, 3))
     pts[0, :, 0] = [0, 1, 2, 3, 10]
-    assert farthest_point_indices(pts, 3)[0].tolist() == [0, 4, 3]  # 3 is 3 from 0, 2 only 2
+    assert sorted(farthest_point_indices(pts, 3)[0].tolist()) == [0, 3, 4]  # after 0 and 10: 3 (3 from 0), not 2
     assert farthest_point_indices(pts, 7)[0].tolist() == [0, 1, 2, 3, 4, 0, 1]
 
 

@@ -45,23 +45,26 @@ def dp3_compressor():
 def farthest_point_indices(points: np.ndarray, n: int) -> np.ndarray:
     """Farthest-point sampling of a batch: ``(B, P, 3) -> (B, n)`` int64 indices.
 
-    Deterministic: starts at point 0 and takes the first point of largest distance on ties.
+    open3d's ``farthest_point_down_sample`` (the renderer's sampler; starts at point 0), with
+    each point's index carried through as its "colour" so colour channels can follow the points.
     ``n >= P`` keeps every point and pads by repeating them in order (as the renderer does).
     """
+    import open3d as o3d
+
     B, P, _ = points.shape
     if n >= P:
         return np.broadcast_to(np.arange(n) % P, (B, n)).astype(np.int64)
-    pts = points.astype(np.float64)
-    idx = np.zeros((B, n), np.int64)
-    dist = np.full((B, P), np.inf)
-    rows = np.arange(B)
-    last = np.zeros(B, np.int64)
-    for j in range(1, n):
-        d = np.sum((pts - pts[rows, last][:, None, :]) ** 2, axis=2)
-        np.minimum(dist, d, out=dist)
-        last = np.argmax(dist, axis=1)
-        idx[:, j] = last
-    return idx
+    tag = np.zeros((P, 3))
+    tag[:, 0] = np.arange(P)  # exact in float64
+    out = np.empty((B, n), np.int64)
+    for b in range(B):
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points[b], np.float64)))
+        pcd.colors = o3d.utility.Vector3dVector(tag)
+        idx = np.asarray(pcd.farthest_point_down_sample(n).colors)[:, 0]
+        if idx.shape != (n,):  # open3d returns exactly n for P > n; guard against API changes
+            raise DatasetError(f"farthest-point sampling returned {idx.shape[0]} points, expected {n}")
+        out[b] = np.rint(idx).astype(np.int64)
+    return out
 
 
 def _color_key(cloud_key: str) -> str:
