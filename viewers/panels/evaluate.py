@@ -216,7 +216,7 @@ class EvaluatePanel(PlayingPanel):
         self._refresh_checkpoints()
         changed = False
         running = []
-        for r in self.ctx.jobs.list(refresh=False):
+        for r in self.ctx.jobs.tick():  # settles ended jobs (whichever tabs are built)
             if r.kind != "eval":
                 continue
             if r.state in ("queued", "running"):

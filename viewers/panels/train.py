@@ -127,6 +127,7 @@ class TrainPanel(Panel):
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._plotted: tuple[str | None, int, int] = (None, -1, -1)
+        self._user_picked = False
 
         with gui.add_folder("Quickstart"):
             gui.add_markdown(
@@ -166,7 +167,11 @@ class TrainPanel(Panel):
         self.qs_button.on_click(lambda _: self._queue(self.start_quickstart, int(self.qs_episodes.value), int(self.qs_steps.value)))
         self.f_start.on_click(lambda _: self._queue(self.start_training, self.form_config(), int(self.f_nproc.value),
                                                     self.f_name.value.strip() or None))
-        self.plot_job.on_update(lambda _: self._queue(self._plot_selected, True))
+        @self.plot_job.on_update
+        def _(event) -> None:
+            if event.client is not None:
+                self._user_picked = True  # stop following the newest running training
+            self._queue(self._plot_selected, True)
 
     # --- life cycle ---------------------------------------------------------------------------------
     def start(self) -> None:
@@ -311,11 +316,16 @@ class TrainPanel(Panel):
     def _update_summary(self, recs: list[Any]) -> None:
         trains = [r.id for r in recs if r.kind == "train"]
         options = ("(none)", *trains) if trains else ("(none)",)
+        running = [r.id for r in recs if r.kind == "train" and r.state == "running"]
+        current = self.plot_job.value
         if tuple(self.plot_job.options) != options:
-            current = self.plot_job.value
             self.plot_job.options = options
-            running = [r.id for r in recs if r.kind == "train" and r.state == "running"]
-            self.plot_job.value = current if current in options and current != "(none)" else (running or trains or ["(none)"])[-1]
+        if self._user_picked and current in options and current != "(none)":
+            want = current
+        else:  # follow the newest running training, else the newest one
+            want = (running or trains or ["(none)"])[-1]
+        if self.plot_job.value != want:
+            self.plot_job.value = want
         counts = {s: sum(r.state == s for r in recs) for s in STATE_COLORS}
         text = (f"**{len(recs)} jobs** in `{md_escape(str(self.ctx.runs_dir))}`: " + ", ".join(f"{n} {s}" for s, n in counts.items() if n)
                 if recs else f"No jobs yet in `{md_escape(str(self.ctx.runs_dir))}`.")
