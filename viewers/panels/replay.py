@@ -58,6 +58,9 @@ class ReplayPanel(PlayingPanel):
         self.frame_slider = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0, disabled=True)
         self.play_button = gui.add_button("Play", disabled=True)
         self.add_status("No dataset open. Enter a path and press **Open**.")
+        from viewers.replay_extras import ReplayExtras
+
+        self.extras = ReplayExtras(self)  # episode list, speed, clouds, trail, plots, low-pass preview
 
         @self.open_button.on_click
         def _(_) -> None:
@@ -126,6 +129,7 @@ class ReplayPanel(PlayingPanel):
             raise
         self.store, self.last_error = store, None
         self.episode_input.max = store.n_episodes - 1
+        self.extras.on_open(store)
         self.load_episode(0)
 
     def load_episode(self, i: int) -> None:
@@ -150,6 +154,8 @@ class ReplayPanel(PlayingPanel):
             self.episode_input.value = i
             self.frame_slider.max = max(1, len(states) - 1)  # viser needs min < max
         self._set_enabled(True)
+        self.frame = 0
+        self.extras.on_episode(store, i, sl)
         self.show_frame(0)
 
     def _load_clouds(self, store, i: int, sl: slice) -> None:
@@ -190,6 +196,7 @@ class ReplayPanel(PlayingPanel):
         self.frame = k
         self.ctx.push_scene()
         self.frame_slider.value = k
+        self.extras.on_frame(k)
         self.refresh()
 
     def _apply_wanted_frame(self) -> None:
@@ -201,7 +208,9 @@ class ReplayPanel(PlayingPanel):
         if self.store is None or self.frame >= len(self.states) - 1:
             self._set_play_label("Play")
             return False
-        self.show_frame(self.frame + 1)
+        n = self.extras.frames_to_advance()  # the Speed slider: 0.25 × … 4 × the control rate
+        if n:
+            self.show_frame(self.frame + n)
         return True
 
     # --- control (any thread) --------------------------------------------------------------------
@@ -217,6 +226,7 @@ class ReplayPanel(PlayingPanel):
     def close(self) -> None:
         self.stop()
         self._close_store()
+        self.extras.close()
 
     def _close_store(self) -> None:
         self._remove_cloud()
