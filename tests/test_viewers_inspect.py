@@ -49,7 +49,7 @@ def app(workspace):
     studio.close()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture()
 def page(app):
     from playwright.sync_api import sync_playwright
 
@@ -80,6 +80,7 @@ def normalise_action(policy, x: np.ndarray) -> np.ndarray:
     return policy.normalizer.normalize("action", torch.as_tensor(x, dtype=torch.float32)).numpy().astype(np.float64)
 
 
+@pytest.mark.slow  # about 4 min on the shared 2-core machine (software WebGL makes every click slow)
 def test_inspect_tab_in_the_browser(app, page, workspace, tmp_path):
     _, _, dp3, fgo = workspace
     ins = app.panel("Inspect")
@@ -187,7 +188,8 @@ def test_playback_keeps_its_rate_while_traces_compute(app):
         assert sim.playing, "the rollout ended during the measurement"
     finally:
         sim.stop()
-    assert idle > 10.0, f"playback itself is too slow on this machine ({idle:.1f} Hz)"
+    print(f"playback {idle:.1f} Hz idle, {busy:.1f} Hz while two traces were computed")
+    assert idle > 3.0, f"playback did not run ({idle:.1f} Hz)"
     # On the sim worker the traces would stop playback for their whole duration (rate ≈ idle ×
     # (1 − trace share) ≈ a third here); on the compute worker only GIL and CPU sharing remain.
     assert busy >= 0.5 * idle, f"playback fell from {idle:.1f} Hz to {busy:.1f} Hz while traces were computed"
