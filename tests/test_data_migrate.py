@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -137,3 +138,41 @@ def test_migrate_cli(tmp_path, capsys):
     assert "already schema 2" in capsys.readouterr().out
     assert main(["dataset", "migrate", str(tmp_path / "nope.zarr")]) == 2
     assert "no dataset at" in capsys.readouterr().err
+
+
+_CHILD_GO = r"""
+import sys
+import zarr  # imported before "ready", so the 0-300 ms kill window covers the migration itself (~40 ms warm)
+import fgo_studio.data.store
+from fgo_studio.data.migrate import migrate_dataset
+print("ready", flush=True)
+sys.stdin.readline()
+migrate_dataset(sys.argv[1])
+print("done", flush=True)
+"""
+
+
+def test_migrate_survives_sigkill_at_random_times(tmp_path):
+    """Kills land mid-step too (the link step walks hundreds of chunk files): old or new, never half."""
+    from fgo_studio.data.migrate import migrate_dataset
+
+    rng = np.random.default_rng(0)
+    outcomes = set()
+    for trial in range(5):
+        p = tmp_path / f"old{trial}.zarr"
+        eps = make_schema1(p, lengths=(400, 300, 500))  # sim_state in chunks of 4 steps: 300 files
+        proc = subprocess.Popen([sys.executable, "-c", _CHILD_GO, str(p)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                text=True, cwd=os.path.dirname(__file__))
+        try:
+            assert proc.stdout.readline().strip() == "ready"
+            proc.stdin.write("go\n")
+            proc.stdin.flush()
+            time.sleep(float(rng.uniform(0.0, 0.3)))
+        finally:
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+        outcomes.add(_check_values(p, eps))
+        migrate_dataset(p)
+        assert _check_values(p, eps) == 2 and not (p / ".migrate.json").exists()
+    assert outcomes <= {1, 2}
+    print("schema versions found after the kills:", sorted(outcomes))
