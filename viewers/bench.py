@@ -42,6 +42,9 @@ class BenchViewerArgs:
     """Skip the slider latency (no robosuite scene)."""
     json: bool = False
     """Also print one JSON line."""
+    workflow: bool = False
+    """Also time the studio workflow (viewers.bench_workflow): start command to a usable page, and the
+    Replay frame rate alone and while two trainings run."""
 
 
 SHAPES = {"agent_pos": (16,), "object_state": (10,)}
@@ -142,6 +145,17 @@ def main(argv: list[str], prog: str) -> int:
     r = out["rrd"]
     print(f".rrd logging, {a.episodes} episodes x {a.steps} frames, 2 x {a.points}-point clouds: {r['mb']:.1f} MB in "
           f"{r['seconds']:.2f} s = {r['mb_per_s']:.1f} MB/s, {r['frames_per_s']:.0f} frames/s")
+    if a.workflow:
+        from viewers.bench_workflow import replay_rate_under_training, time_to_usable_page
+
+        out["page"] = time_to_usable_page()
+        out["replay"] = replay_rate_under_training()
+        for i, r in enumerate(out["page"]):
+            print(f"start command → URL {r['url_s']:.1f} s, → usable page (tabs shown) {r['usable_page_s']:.1f} s "
+                  f"({'cold' if i == 0 else 'warm'} run {i + 1})")
+        rr = out["replay"]
+        print(f"Replay playback: {rr['alone_fps']:.1f} frames/s alone, {rr['two_trainings_fps']:.1f} frames/s with "
+              f"{rr['trainings_running']} trainings running (ratio {rr['ratio']:.2f}; control rate 20 Hz)")
     if a.json:
         print(json.dumps(out))
     return 0
