@@ -1,0 +1,95 @@
+"""The Evaluate tab for real: tiny checkpoints in a workspace, an eval job started from the page,
+its results table checked against ``results.json``, and a stored rollout played in the scene."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+
+import numpy as np
+import pytest
+
+from tests.test_eval_rollouts import make_ckpt
+from tests.test_viewers_studio import ARM_BODY, CHROMIUM, CHROMIUM_ARGS, press, set_input, wait_until
+
+pytestmark = pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="Debian chromium is not installed")
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    from viewers.app import StudioApp
+    from viewers.panels import EvaluatePanel, SimulationPanel
+
+    ws = tmp_path_factory.mktemp("ws")
+    for name, policy, seed in (("tiny-fgo", "fgo", 0), ("tiny-dp3", "dp3", 1)):
+        (ws / "runs" / name / "checkpoints").mkdir(parents=True)
+        make_ckpt(ws / "runs" / name / "checkpoints" / "latest.pt", policy, seed)
+    studio = StudioApp(task="lift", host="127.0.0.1", port=0, verbose=False, workspace=ws,
+                       panels=[SimulationPanel, EvaluatePanel])
+    yield studio
+    studio.close()
+
+
+@pytest.fixture(scope="module")
+def page(app):
+    from playwright.sync_api import sync_playwright
+
+    profile = tempfile.mkdtemp(prefix="fgo-studio-chromium-")
+    with sync_playwright() as pw:
+        ctx = pw.chromium.launch_persistent_context(
+            profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS, viewport={"width": 1100, "height": 900}
+        )
+        try:
+            pg = ctx.new_page()
+            pg.set_default_timeout(90_000)
+            pg.goto(app.url)
+            pg.wait_for_selector("canvas")
+            pg.get_by_role("tab", name="Evaluate", exact=True).wait_for()
+            wait_until(lambda: len(app.server.get_clients()) == 1, what="the browser to connect")
+            press(pg, "Evaluate", role="tab")
+            yield pg
+        finally:
+            ctx.close()
+            shutil.rmtree(profile, ignore_errors=True)
+
+
+def test_eval_from_the_page_table_matches_results_and_rollout_plays(app, page):
+    from fgo_studio.metrics import format_mean_std
+    from trainers.run_folder import read_json
+
+    ev = app.panel("Evaluate")
+    wait_until(lambda: len(ev._ckpt_boxes) == 2, what="both checkpoints in the form")
+    for label in ("tiny-fgo", "tiny-dp3"):
+        page.get_by_label(label, exact=True).check(force=True)
+    wait_until(lambda: len(ev.selected_checkpoints()) == 2, what="the ticks to reach the server")
+    set_input(page, ev.episodes, "Episodes", "2", 2)
+    set_input(page, ev.max_steps, "Max steps", "10", 10)
+    press(page, "Start evaluation")
+    wait_until(lambda: len(ev.results) == 1, timeout=240, what="the evaluation to finish")
+    [(job, res)] = ev.results.items()
+    on_disk = read_json(app.ctx.runs_dir / job / "results.json")
+    assert on_disk["seeds"] == [0, 1] and len(on_disk["checkpoints"]) == 2
+    # every number of the results file is in the page's table, with n
+    page.get_by_text("JerkRMS (rad/s³)").first.wait_for()
+    table = page.locator("table").first.inner_text()
+    for c in on_disk["checkpoints"]:
+        a = c["aggregate"]
+        for cell in (format_mean_std(a["success_rate"], 1, scale=100.0), format_mean_std(a["atv"], 4),
+                     format_mean_std(a["jerk_rms"], 2), format_mean_std(a["latency_ms"], 1)):
+            assert cell in table, (cell, table)
+    assert [r["n"] for r in ev.rows] == [2, 2]
+    assert page.locator(".jerk-bar").count() == 2 and page.locator(".success-bar").count() == 2
+
+    # rollout playback: the stored states move the robot; the planned chunk is drawn
+    label = [o for o in ev.rollout_pick.options if "seed 1" in o][0]
+    ev.rollout_pick.value = label
+    ev._pick_rollout(label)  # what the dropdown's update does for a browser change
+    wait_until(lambda: ev.rollout is not None, what="the rollout to load")
+    arm0 = app.scene_position(ARM_BODY)
+    chunk0 = ev.planned_points()
+    press(page, "Play")
+    wait_until(lambda: ev.frame >= 9, timeout=30, what="playback to reach the last frame")
+    assert np.linalg.norm(app.scene_position(ARM_BODY) - arm0) > 1e-3
+    assert np.abs(ev.planned_points() - chunk0).max() > 1e-4  # the chunk planned at step 8 replaced the first
+    np.testing.assert_allclose(app.ctx.sim.submit(app.ctx.env.get_state).result(10), ev.rollout["states"][ev.frame])

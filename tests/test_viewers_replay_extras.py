@@ -1,0 +1,105 @@
+"""The upgraded Replay tab: low-pass preview maths, then a real dataset replayed in Chromium."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+
+import numpy as np
+import pytest
+
+from tests.test_viewers_studio import CHROMIUM, CHROMIUM_ARGS, field, press, wait_until
+from viewers.replay_extras import PER_CHUNK, WHOLE, lowpass_preview, path_jerk_rms
+
+
+def test_lowpass_preview_whole_and_per_chunk():
+    rng = np.random.default_rng(0)
+    t = np.linspace(0, 1, 40)[:, None]
+    a = np.concatenate([np.sin(2 * np.pi * t), t, t**2], axis=1) + 0.01 * rng.standard_normal((40, 3))
+    np.testing.assert_array_equal(lowpass_preview(a, 0, WHOLE), a)
+    np.testing.assert_allclose(lowpass_preview(a, 16, PER_CHUNK), a, atol=1e-9)  # all 16 coefficients of each chunk
+    whole, chunked = lowpass_preview(a, 4, WHOLE), lowpass_preview(a, 4, PER_CHUNK)
+    assert path_jerk_rms(whole) < 0.2 * path_jerk_rms(a)
+    # (per chunk, a trend makes jumps at the chunk joins: that is what the preview is for showing)
+    assert np.abs(chunked - a).max() > 1e-3
+    # per chunk, each 16-step block is filtered on its own: changing block 2 leaves block 1 as it was
+    b = a.copy()
+    b[20:] += 1.0
+    np.testing.assert_allclose(lowpass_preview(b, 4, PER_CHUNK)[:16], chunked[:16])
+    assert not np.allclose(lowpass_preview(b, 4, WHOLE)[:16], whole[:16])
+
+
+pytestmark_browser = pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="Debian chromium is not installed")
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    from fgo_studio.data.generate import generate_dataset
+
+    out = tmp_path_factory.mktemp("ws") / "data" / "lift.zarr"
+    generate_dataset("lift", episodes=1, noise="human", seed=0, out=out, obs_mode="pointcloud", progress=False)
+    return out
+
+
+@pytest.mark.slow  # generates an episode with point clouds and replays it in software WebGL
+@pytestmark_browser
+def test_replay_clouds_trail_cursor_and_lowpass_in_the_browser(dataset):
+    from playwright.sync_api import sync_playwright
+
+    from fgo_studio.data.store import ReplayStore
+    from viewers.app import StudioApp
+    from viewers.panels import ReplayPanel, SimulationPanel
+
+    with ReplayStore.open(dataset, mode="r") as store:
+        T, P = store.episode_lengths[0], store.read("point_cloud_frontview", 0, 1).shape[1]
+    app = StudioApp(task="lift", port=0, verbose=False, workspace=dataset.parent.parent, panels=[SimulationPanel, ReplayPanel])
+    profile = tempfile.mkdtemp(prefix="fgo-studio-chromium-")
+    try:
+        rp = app.panel("Replay")
+        x = rp.extras
+        with sync_playwright() as pw:
+            ctx = pw.chromium.launch_persistent_context(profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
+                                                        viewport={"width": 1100, "height": 900})
+            try:
+                page = ctx.new_page()
+                page.set_default_timeout(90_000)
+                page.goto(app.url)
+                page.wait_for_selector("canvas")
+                wait_until(lambda: len(app.server.get_clients()) == 1, what="the browser to connect")
+                press(page, "Replay", role="tab")
+                box = field(page, "Dataset")
+                box.fill(str(dataset), force=True)
+                box.press("Tab")
+                wait_until(lambda: rp.path_input.value == str(dataset), what="the path on the server")
+                press(page, "Open")
+                wait_until(lambda: rp.store is not None and x.actions is not None, timeout=60, what="the dataset to open")
+                assert x.episode_list.options == (f"0 · {T} steps · scripted",)
+                nodes = app.server.scene._handle_from_node_name
+                for cam in ("point_cloud_frontview", "point_cloud_robot0_eye_in_hand"):
+                    assert nodes[f"/replay/clouds/{cam}"].points.shape == (P, 3)  # the stored number of points
+                np.testing.assert_allclose(nodes["/replay/clouds/point_cloud_frontview"].points, x.clouds["point_cloud_frontview"][0], atol=2e-3)  # float16 on the wire
+                raw = np.asarray(nodes["/replay/action_path"].points).copy()
+                # play: frames advance, the trail grows, the plot cursor follows
+                press(page, "Play")
+                wait_until(lambda: rp.frame >= 10, timeout=30, what="playback to advance")
+                press(page, "Pause")
+                wait_until(lambda: not rp.playing, what="pause")
+                k = rp.frame
+                wait_until(lambda: int(np.argmax(x.action_plot.data[7])) == k, timeout=5, what="the cursor at the frame")
+                assert nodes["/replay/eef_trail"].points.shape[0] == k
+                # the low-pass preview, typed into the slider's field
+                cut = field(page, "Cut-off f")
+                cut.fill("3", force=True)
+                cut.press("Enter")
+                wait_until(lambda: x.lp_f.value == 3 and x.metrics.get("path_jerk_filtered", 1e9) < x.metrics["path_jerk_raw"],
+                           timeout=30, what="the filtered path")
+                filtered = np.asarray(nodes["/replay/action_path_lowpass"].points)
+                assert nodes["/replay/action_path_lowpass"].visible and np.abs(filtered - raw).max() > 1e-4
+                wait_until(lambda: "→" in x.metrics_md.content, what="the JerkRMS before → after")
+                assert not np.allclose(x.action_plot.data[4], x.action_plot.data[1])  # filtered x beside raw x
+            finally:
+                ctx.close()
+    finally:
+        app.close()
+        shutil.rmtree(profile, ignore_errors=True)
