@@ -122,6 +122,8 @@ def test_form_errors_come_from_the_config_checks(app, page):
     train = app.panel("Train")
     with pytest.raises(ConfigError, match="choose a dataset"):
         train.start_training({**train.form_config(), "dataset": ""})
+    with pytest.raises(ConfigError, match="outside the workspace"):  # typed paths stay inside the workspace
+        train.start_training({**train.form_config(), "dataset": str(app.ctx.workspace.parent)})
     ds = app.ctx.data_dir / "exists"
     ds.mkdir(exist_ok=True)
     with pytest.raises(ConfigError, match="steps must be >= 1"):

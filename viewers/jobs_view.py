@@ -15,6 +15,20 @@ from typing import Any
 from trainers.run_folder import EventReader, read_json
 
 
+def check_in_workspace(path: str | Path, workspace: Path, allowed: tuple[str | Path | None, ...] = ()) -> Path:
+    """``path`` resolved; a :class:`ConfigError` when it lies outside ``workspace`` and is not in ``allowed``
+    (paths the studio was started with, e.g. ``--dataset``)."""
+    from fgo_studio.errors import ConfigError
+
+    p = Path(path).expanduser().resolve()
+    ws = Path(workspace).expanduser().resolve()
+    ok = {Path(a).expanduser().resolve() for a in allowed if a}
+    if p != ws and ws not in p.parents and p not in ok and not any(a in p.parents for a in ok):
+        raise ConfigError(f"path {str(path)!r} is outside the workspace {str(ws)!r}; put it under the workspace "
+                          f"or start the studio with --workspace / --dataset pointing at it")
+    return p
+
+
 def fmt_duration(seconds: float | None) -> str:
     """``"1 h 02 min"``, ``"3 min 05 s"``, ``"12 s"``; ``"–"`` for unknown."""
     if seconds is None or seconds != seconds or seconds < 0:

@@ -194,6 +194,10 @@ class EvaluatePanel(PlayingPanel):
 
         if not baselines:
             raise ConfigError(f"tick at least one baseline; available: {list(BASELINES)}")
+        from viewers.jobs_view import check_in_workspace
+
+        for c in checkpoints:
+            check_in_workspace(c, self.ctx.workspace, (self.ctx.options.get("dataset"),))
         missing = [c for c in checkpoints if not Path(c).expanduser().is_file()]
         if missing:
             raise ConfigError(f"checkpoint files not found: {missing}; tick listed ones or type existing .pt paths")

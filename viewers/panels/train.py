@@ -25,7 +25,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from viewers.jobs_view import JobTrack, fmt_duration
+from viewers.jobs_view import JobTrack, check_in_workspace, fmt_duration
 from viewers.panels.base import Panel
 from viewers.widgets.live_plot import LivePlot
 from viewers.widgets.path_picker import PathPicker
@@ -220,6 +220,7 @@ class TrainPanel(Panel):
 
         if not config.get("dataset"):
             raise ConfigError("choose a dataset (the list shows the workspace's data/ folder) or type its path")
+        check_in_workspace(config["dataset"], self.ctx.workspace, (self.ctx.options.get("dataset"),))
         if not Path(config["dataset"]).expanduser().exists():
             raise ConfigError(f"dataset {config['dataset']!r} not found; pick one from the list or type an existing folder")
         TrainConfig.from_dict({**config, "out": "."})  # the config's own checks; out is the job folder
