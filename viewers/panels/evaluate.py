@@ -136,7 +136,8 @@ class EvaluatePanel(PlayingPanel):
             self.play_button = gui.add_button("Play", disabled=True)
             self.rollout_text = gui.add_markdown("")
 
-        self.start_button.on_click(lambda _: self._start_clicked())
+        # submitting spawns processes: off viser's callback thread
+        self.start_button.on_click(lambda _: threading.Thread(target=self._start_clicked, name="studio-eval-submit", daemon=True).start())
         self.rollout_pick.on_update(lambda e: e.client is not None and self._pick_rollout(self.rollout_pick.value))
 
         @self.frame_slider.on_update
