@@ -145,6 +145,8 @@ def test_log_dataset_point_clouds_actions_and_metrics(tmp_path):
     frames, pts = series(rrd["/dataset/point_cloud/front"], "frame", "Points3D:positions")
     assert list(frames) == list(range(21))
     np.testing.assert_array_equal(np.asarray(pts[12], np.float32), eps[1]["point_cloud_front"][0])
+    _, q = series(rrd["/dataset/eef/pose"], "frame", "Transform3D:quaternion")
+    np.testing.assert_allclose(np.asarray(q[3]).ravel(), eps[0]["agent_pos"][3, 3:7], rtol=1e-6)
     _, z = series(rrd["/dataset/action/z"], "frame", "Scalars:scalars")
     np.testing.assert_allclose(np.asarray(z)[:, 0], np.concatenate([e["action"][:, 2] for e in eps]), rtol=1e-6)
     from fgo_studio.metrics import atv

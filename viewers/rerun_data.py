@@ -4,6 +4,7 @@ Dataset layout (``frame`` = the dataset's global step index, so episodes follow 
 
 - ``dataset/point_cloud/<camera>``: ``Points3D`` (world frame, m) per frame;
 - ``dataset/eef``: ``Points3D`` of the end-effector position (``agent_pos[:3]``) per frame;
+- ``dataset/eef/pose``: ``Transform3D`` (position and quaternion ``agent_pos[3:7]``, xyzw) with axes;
 - ``dataset/action/<dim>``: ``Scalars`` per named action dimension;
 - ``dataset/episode_index``: ``Scalars``, the episode each frame belongs to;
 - timeline ``episode``: ``dataset/dct`` (``BarChart`` of the episode's action DCT energy per
@@ -40,7 +41,7 @@ def dataset_blueprint(cameras: list[str], dims: list[str]) -> Any:
 
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(origin="dataset", contents=["dataset/point_cloud/**", "dataset/eef"], name="point clouds"),
+            rrb.Spatial3DView(origin="dataset", contents=["dataset/point_cloud/**", "dataset/eef/**"], name="point clouds"),
             rrb.Vertical(
                 rrb.TimeSeriesView(origin="dataset/action", name="actions"),
                 rrb.BarChartView(origin="dataset/dct", name="episode DCT energy"),
@@ -78,6 +79,7 @@ def write_dataset_rrd(out: str | os.PathLike, path: str | os.PathLike, episodes:
         dims = action_dim_names(store.key_info("action")[0][0])
         frames = 0
         with atomic_rrd(out, blueprint=dataset_blueprint([camera_name(k) for k in clouds], dims)) as rec:
+            rec.log("dataset/eef/pose", rr.TransformAxes3D(0.05), static=True)
             for e in eps:
                 sl = store.episode_slice(e)
                 T = sl.stop - sl.start
@@ -88,8 +90,11 @@ def write_dataset_rrd(out: str | os.PathLike, path: str | os.PathLike, episodes:
                     rec.send_columns(f"dataset/point_cloud/{camera_name(k)}", indexes=idx,
                                      columns=rr.Points3D.columns(positions=pts.reshape(-1, 3).astype(np.float32)).partition([pts.shape[1]] * T))
                 if "agent_pos" in keys:
-                    eef = store.read("agent_pos", sl.start, sl.stop)[:, :3].astype(np.float32)
-                    rec.send_columns("dataset/eef", indexes=idx, columns=rr.Points3D.columns(positions=eef).partition([1] * T))
+                    ap = store.read("agent_pos", sl.start, sl.stop).astype(np.float32)
+                    rec.send_columns("dataset/eef", indexes=idx, columns=rr.Points3D.columns(positions=ap[:, :3]).partition([1] * T))
+                    if ap.shape[1] >= 7:  # agent_pos = eef position (3), eef quaternion xyzw (4), ...
+                        rec.send_columns("dataset/eef/pose", indexes=idx,
+                                         columns=rr.Transform3D.columns(translation=ap[:, :3], quaternion=ap[:, 3:7]))
                 action = store.read("action", sl.start, sl.stop).astype(np.float64)
                 for d, name in enumerate(dims):
                     rec.send_columns(f"dataset/action/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=action[:, d]))
