@@ -145,6 +145,8 @@ class RecordingSession:
         copies what it shows)."""
         self.lock = threading.Lock()
         self._last_index = -1
+        self.resets = 0
+        """Scene resets so far (a viewer moves its gizmo to the new pose when this changes)."""
         self.reset_scene(new_episode=True)
 
     # --- the dataset -----------------------------------------------------------------------------
@@ -207,6 +209,7 @@ class RecordingSession:
         self._buf = {}
         self._user_mark = self._task_success = False
         self.state = "idle"
+        self.resets += 1
         if self.config.auto_start:
             self.start()
 
