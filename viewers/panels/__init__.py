@@ -8,12 +8,14 @@ to (see :class:`~viewers.panels.base.Panel`). A new tab is one new file here plu
 from viewers.panels.base import Panel, PlayingPanel
 from viewers.panels.evaluate import EvaluatePanel
 from viewers.panels.inspect import InspectPanel
+from viewers.panels.record import RecordPanel
 from viewers.panels.replay import ReplayPanel
 from viewers.panels.simulation import SimulationPanel
 from viewers.panels.train import TrainPanel
 
 PANELS: list[type[Panel]] = [
     SimulationPanel,
+    RecordPanel,
     ReplayPanel,
     InspectPanel,
     TrainPanel,
@@ -21,4 +23,4 @@ PANELS: list[type[Panel]] = [
 ]
 """Panel classes in tab order."""
 
-__all__ = ["PANELS", "EvaluatePanel", "InspectPanel", "Panel", "PlayingPanel", "ReplayPanel", "SimulationPanel", "TrainPanel"]
+__all__ = ["PANELS", "EvaluatePanel", "InspectPanel", "Panel", "PlayingPanel", "RecordPanel", "ReplayPanel", "SimulationPanel", "TrainPanel"]
