@@ -45,11 +45,12 @@ def place_turn(nut_yaw: float, q7: float) -> float:
     return pick_turn([wrap_angle(h - nut_yaw, 2 * np.pi) for h in HANDLE_HEADINGS], q7)
 
 
-def grasp_turn(nut_yaw: float, eef_yaw: float, q7: float) -> float:
-    """Eef turn about world z [rad] that lines the grip site's x axis up with the nut's x axis
-    (either sense), chosen by :func:`pick_turn`."""
-    d = wrap_angle(nut_yaw - eef_yaw, 2 * np.pi)
-    return pick_turn([wrap_angle(d, np.pi), wrap_angle(d, np.pi) + (np.pi if wrap_angle(d, np.pi) < 0 else -np.pi)], q7)
+def grasp_turn(nut_yaw: float, eef_yaw: float, q7: float, across: bool = False) -> float:
+    """Eef turn about world z [rad] that lines the grip site's x axis (the fingers' closing
+    axis) up with the nut's x axis, or its y axis if ``across``, in either sense; chosen by
+    :func:`pick_turn`."""
+    d = wrap_angle(nut_yaw + (np.pi / 2 if across else 0.0) - eef_yaw, np.pi)
+    return pick_turn([d, d + (np.pi if d < 0 else -np.pi)], q7)
 
 
 class SquareExpert(ScriptedExpert):
@@ -58,6 +59,10 @@ class SquareExpert(ScriptedExpert):
 
     task = "square"
 
+    def __init__(self, grip: str = "auto", **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.grip = grip
+
     def reset(self, env, rng=None) -> None:
         raw = env.raw
         nut = raw.nuts[raw.nut_to_id["square"]]
@@ -65,6 +70,7 @@ class SquareExpert(ScriptedExpert):
         sim = raw.sim
         self.handle_site = sim.model.site_name2id(nut.important_sites["handle"])
         self.peg = np.array(sim.data.body_xpos[raw.peg1_body_id])
+        self.across = self.grip == "across"
         super().reset(env, rng)
 
     def phases(self) -> list[Phase]:
@@ -75,7 +81,10 @@ class SquareExpert(ScriptedExpert):
             # grip site x axis along the nut's x axis (mod π): measured to lift the nut reliably,
             # while closing across the handle (nut y) lost the nut in 2 of 4 trials
             def turn():
-                dyaw = grasp_turn(yaw_of(body_R(env, self.body)), yaw_of(self.R0), float(env.joint_positions()[6]))
+                args = yaw_of(body_R(env, self.body)), yaw_of(self.R0), float(env.joint_positions()[6])
+                if self.grip == "auto":
+                    self.across = abs(grasp_turn(*args, across=True)) < abs(grasp_turn(*args, across=False))
+                dyaw = grasp_turn(*args, across=self.across)
                 return Rotation.from_euler("z", dyaw).as_matrix() @ self.R0
 
             return self.remember("R", turn)
@@ -87,11 +96,21 @@ class SquareExpert(ScriptedExpert):
 
             return self.remember("place_R", turn)
 
+        def square_to_grasp(s, env):
+            # the approach turns the wrist up to 90°; descending before the arm has settled
+            # swung the fingers onto the nut
+            err = Rotation.from_matrix(env.eef_pose()[1] @ grasp_R(env).T).magnitude()
+            return bool(err < np.radians(3.0))
+
         def above(s, env):
             return handle(env) + [0, 0, 0.08], grasp_R(env)
 
         def at(s, env):
-            return s.remember("grasp", lambda: handle(env) + [0, 0, -0.003]), grasp_R(env)
+            def point():
+                out = 0.006 if self.across else 0.0  # along the handle, away from the ring
+                return handle(env) + body_R(env, self.body) @ [out, 0, 0] + [0, 0, -0.003]
+
+            return s.remember("grasp", point), grasp_R(env)
 
         def lift(s, env):
             g = s.remember("grasp", lambda: handle(env))
@@ -111,11 +130,11 @@ class SquareExpert(ScriptedExpert):
             return goal, place_R(env)
 
         def lower(s, env):
-            desired = [self.peg[0], self.peg[1], LOWER_NUT_Z]
+            desired = [self.peg[0], self.peg[1], (0.94 if self.across else LOWER_NUT_Z)]
             return s.carry_goal(env, self.body, desired, place_R(env), max_fix=MAX_FIX, window=FIX_WINDOW, vertical=True), place_R(env)
 
         def nut_low(s, env):
-            return nut_over_peg(s, env) and body_pos(env, self.body)[2] < LOWER_NUT_Z + 0.005
+            return nut_over_peg(s, env) and body_pos(env, self.body)[2] < (0.94 if self.across else LOWER_NUT_Z) + 0.005
 
         def release(s, env):
             # hold the command, not the measured eef: the OSC's 1-2 cm steady-state error would
@@ -126,7 +145,7 @@ class SquareExpert(ScriptedExpert):
             return s.remember("release", lambda: s.cmd_pos.copy()) + [0, 0, 0.12], place_R(env)
 
         return [
-            Phase("approach", above, -1.0, tol=0.008),
+            Phase("approach", above, -1.0, tol=0.008, wait=3, done=square_to_grasp),
             Phase("descend", at, -1.0, tol=0.005, speed=0.1),
             Phase("grasp", at, 1.0, tol=0.02, wait=6),
             Phase("lift", lift, 1.0, tol=0.02),
