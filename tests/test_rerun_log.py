@@ -187,3 +187,15 @@ def test_log_eval_per_episode_metrics(tmp_path):
     rp.write_text(json.dumps({"checkpoints": []}))
     assert cli(["log", "eval", str(rp), "--out", str(tmp_path / "e2.rrd")]) == 2
     assert not (tmp_path / "e2.rrd").exists()
+
+
+def test_log_trace_on_a_fresh_simulator_scene(ckpts, tmp_path):
+    ds, dp3, fgo = ckpts
+    out = tmp_path / "sim.rrd"
+    assert cli(["log", "trace", "--dp3", dp3, "--fgo", fgo, "--task", "lift", "--sim-seed", "1", "--out", str(out)]) == 0
+    rrd = read_rrd(out)
+    assert "sim lift seed 1" in rrd["/trace/summary"]["static"][0]["TextDocument:text"][0]
+    eef = np.asarray(rrd["/world/observation/eef"]["static"][0]["Points3D:positions"][0])
+    assert 0.8 < eef[2] < 1.3  # the Panda's gripper above the table, world frame [m]
+    steps, _ = series(rrd["/world/dp3/x_t"], "denoise_step", "LineStrips3D:strips")
+    assert len(steps) == INFERENCE_STEPS
