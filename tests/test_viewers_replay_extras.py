@@ -9,7 +9,7 @@ import tempfile
 import numpy as np
 import pytest
 
-from tests.test_viewers_studio import CHROMIUM, CHROMIUM_ARGS, field, press, wait_until
+from tests.test_viewers_studio import CHROMIUM, CHROMIUM_ARGS, field, press, wait_until  # noqa: F401
 from viewers.replay_extras import PER_CHUNK, WHOLE, lowpass_preview, path_jerk_rms
 
 
@@ -53,7 +53,8 @@ def test_replay_clouds_trail_cursor_and_lowpass_in_the_browser(dataset):
 
     with ReplayStore.open(dataset, mode="r") as store:
         T, P = store.episode_lengths[0], store.read("point_cloud_frontview", 0, 1).shape[1]
-    app = StudioApp(task="lift", port=0, verbose=False, workspace=dataset.parent.parent, panels=[SimulationPanel, ReplayPanel])
+    app = StudioApp(task="lift", port=0, verbose=False, workspace=dataset.parent.parent, panels=[SimulationPanel, ReplayPanel],
+                    dataset=dataset)  # as `fgo-studio studio --dataset PATH` (typing paths is the studio test's part)
     profile = tempfile.mkdtemp(prefix="fgo-studio-chromium-")
     try:
         rp = app.panel("Replay")
@@ -68,11 +69,6 @@ def test_replay_clouds_trail_cursor_and_lowpass_in_the_browser(dataset):
                 page.wait_for_selector("canvas")
                 wait_until(lambda: len(app.server.get_clients()) == 1, what="the browser to connect")
                 press(page, "Replay", role="tab")
-                box = field(page, "Dataset")
-                box.fill(str(dataset), force=True)
-                box.press("Tab")
-                wait_until(lambda: rp.path_input.value == str(dataset), what="the path on the server")
-                press(page, "Open")
                 wait_until(lambda: rp.store is not None and x.actions is not None, timeout=60, what="the dataset to open")
                 assert x.episode_list.options == (f"0 · {T} steps · scripted",)
                 nodes = app.server.scene._handle_from_node_name
@@ -81,10 +77,12 @@ def test_replay_clouds_trail_cursor_and_lowpass_in_the_browser(dataset):
                 np.testing.assert_allclose(nodes["/replay/clouds/point_cloud_frontview"].points, x.clouds["point_cloud_frontview"][0], atol=2e-3)  # float16 on the wire
                 raw = np.asarray(nodes["/replay/action_path"].points).copy()
                 # play: frames advance, the trail grows, the plot cursor follows
+                x.speed.value = 0.25  # slow enough that the pause lands before the episode ends
                 press(page, "Play")
-                wait_until(lambda: rp.frame >= 10, timeout=30, what="playback to advance")
-                press(page, "Pause")
-                wait_until(lambda: not rp.playing, what="pause")
+                wait_until(lambda: rp.frame >= 3, timeout=60, what="playback to advance")
+                page.evaluate("document.activeElement && document.activeElement.blur()")  # Space must not click the button
+                page.keyboard.press("Space")  # the play/pause hotkey
+                wait_until(lambda: not rp.playing, timeout=30, what="the space key to pause")
                 k = rp.frame
                 wait_until(lambda: int(np.argmax(x.action_plot.data[7])) == k, timeout=5, what="the cursor at the frame")
                 assert nodes["/replay/eef_trail"].points.shape[0] == k

@@ -69,6 +69,7 @@ def test_a_job_from_the_cli_shows_up(app, page):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1500)  # three worker processes start one after another; about 3 min on an idle 2-core CPU
 def test_quickstart_then_form_training_with_live_loss_and_cancel(app, page):
     train, inspect = app.panel("Train"), app.panel("Inspect")
     assert not inspect.fgo_picker.candidates()
@@ -90,7 +91,6 @@ def test_quickstart_then_form_training_with_live_loss_and_cancel(app, page):
     assert any(qs["dp3"].id in o for o in inspect.dp3_picker.dropdown.options)
 
     # the form: a longer training on the Quickstart's dataset; progress and loss arrive live
-    dataset = train.tracks  # noqa: F841 - (readability) the dataset is the generate job's output
     from trainers.run_folder import read_json
 
     out = read_json(f"{qs['data'].run_dir}/spec.json")["config"]["out"]
@@ -110,8 +110,7 @@ def test_quickstart_then_form_training_with_live_loss_and_cancel(app, page):
                what="the loss plot and the progress bar to advance")
     assert train.tracks["form-job"].eta_s(train.records["form-job"].started) > 0
     # Cancel, clicked in the job's row
-    page.get_by_text("form-job", exact=True).first.click(force=True)
-    page.get_by_role("button", name="Cancel").first.click(force=True)
+    page.get_by_role("button", name="Cancel form-job", exact=True).click(force=True)
     wait_until(lambda: train.records["form-job"].state == "cancelled", timeout=90, what="the cancel to take effect")
     wait_until(lambda: not train.rows["form-job"].resume.disabled, what="Resume to be offered")
 

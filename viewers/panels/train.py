@@ -64,12 +64,13 @@ class _JobRow:
 
     def __init__(self, gui, rec, on_cancel: Callable[[str], None], on_resume: Callable[[str], None], order: float) -> None:
         self.id = rec.id
-        self.folder = gui.add_folder(f"{rec.id}", order=order, expand_by_default=False)
+        # open while the job is live; ended jobs start folded so a long list stays short
+        self.folder = gui.add_folder(f"{rec.id}", order=order, expand_by_default=rec.state in ("queued", "running"))
         with self.folder:
             self.text = gui.add_markdown("")
             self.bar = gui.add_progress_bar(0.0, animated=False)
-            self.cancel = gui.add_button("Cancel", color="red", disabled=True)
-            self.resume = gui.add_button("Resume", disabled=True)
+            self.cancel = gui.add_button(f"Cancel {rec.id}", color="red", disabled=True)
+            self.resume = gui.add_button(f"Resume {rec.id}", disabled=True)
         self.cancel.on_click(lambda _: on_cancel(self.id))
         self.resume.on_click(lambda _: on_resume(self.id))
 
