@@ -28,12 +28,14 @@ EXPERTS: dict[str, type[ScriptedExpert]] = {
     "lift": LiftExpert,
     "stack": StackExpert,
     "can": CanExpert,
+    "square": SquareExpert,
 }
-"""Experts that reach >= 95 % success with noise off (``tests/test_sim_env.py``, slow)."""
+"""Experts that pass ``tests/test_sim_env.py::test_expert_success_rates`` (slow): over 20 episodes,
+at least 95 % success with noise off (Square: 90 %) and 80 % with human noise."""
 
-EXPERIMENTAL_EXPERTS: dict[str, type[ScriptedExpert]] = {"square": SquareExpert}  # noqa: E501
-"""Not reliable yet: SquareExpert placed the nut in 1 of 6 clean trials (the nut, held by its
-handle, tilts and jams on the peg's top). ``make_expert("square", experimental=True)`` builds it."""
+EXPERIMENTAL_EXPERTS: dict[str, type[ScriptedExpert]] = {}
+"""Experts not reliable enough for ``EXPERTS``, built with ``make_expert(task, experimental=True)``
+(none at present)."""
 
 
 def make_expert(task: str, experimental: bool = False, **kwargs) -> ScriptedExpert:

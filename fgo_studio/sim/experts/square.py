@@ -1,23 +1,40 @@
-"""Scripted expert for NutAssemblySquare."""
+"""Scripted expert for NutAssemblySquare.
+
+The nut is pinched by its handle, turned square to the peg with the handle toward the robot or
+to one side, carried over the peg and lowered closed loop on its measured position, then let go.
+What each choice fixed (seeds 0-9, clean) is noted where it is made.
+"""
 
 from __future__ import annotations
+
+from typing import Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from fgo_studio.errors import ConfigError
 from fgo_studio.sim.experts.base import Phase, ScriptedExpert, body_pos, body_R, wrap_angle, yaw_of
 
+Grip = Literal["along", "across", "auto"]
+GRIPS = ("along", "across", "auto")
 
 LOWER_NUT_Z = 0.975
-"""Nut height [m] at which the Square expert lets go (the peg's top is at 0.95 m)."""
+"""Nut height [m] at which the expert lets go with the ``along`` grip (the peg's top is at
+0.95 m; one finger sits inside the nut's hole, so the nut cannot go over the peg held)."""
+LOWER_NUT_Z_ACROSS = 0.94
+"""Nut height [m] at which the expert lets go with the ``across`` grip: both fingers are outside
+the ring, so the nut is already 1 cm down the peg when it is released."""
 CARRY_NUT_Z = 1.06
-"""Nut height [m] while carrying: a nut held by its handle tilts and sags up to ~5 cm."""
+"""Nut height [m] while carrying over to the peg."""
 MAX_FIX = 0.05
 """Largest integral correction [m] of the carry: the OSC misses its target by up to ~3 cm at
 the peg (most of it along x, the arm near full reach)."""
 FIX_WINDOW = 0.03
 """The carry's integral runs only while the nut is within this distance [m] of its target: wound
 up during the transfer it overshot the peg by 4 cm and straightened the elbow onto its stop."""
+GRIP_OUTSET = 0.006
+"""With the ``across`` grip, the fingers close this far [m] out along the handle from its centre,
+clear of the ring's outer wall."""
 
 
 HANDLE_HEADINGS = (np.pi, np.pi / 2, -np.pi / 2)
@@ -55,13 +72,25 @@ def grasp_turn(nut_yaw: float, eef_yaw: float, q7: float, across: bool = False) 
 
 class SquareExpert(ScriptedExpert):
     """NutAssemblySquare: grasp the nut's handle, turn the nut square to the peg, lower it over
-    the peg (closed loop on the nut's measured position), release."""
+    the peg (closed loop on the nut's measured position), release.
+
+    Args:
+        grip: ``"along"`` closes the fingers along the handle (one finger inside the nut's hole,
+            the other at the handle's end), ``"across"`` closes them across the handle, and
+            ``"auto"`` (default) takes whichever needs the smaller wrist turn to grasp: turns
+            beyond about 60° drove joint 7 onto its stop or swung the arm through its null
+            space, and the fingers then landed on the nut.
+        **kwargs: :class:`ScriptedExpert` speed limits.
+    """
 
     task = "square"
 
-    def __init__(self, grip: str = "auto", **kwargs) -> None:
+    def __init__(self, grip: Grip = "auto", **kwargs) -> None:
+        if grip not in GRIPS:
+            raise ConfigError(f"grip must be one of {list(GRIPS)}, got {grip!r}")
         super().__init__(**kwargs)
         self.grip = grip
+        self.across = grip == "across"
 
     def reset(self, env, rng=None) -> None:
         raw = env.raw
@@ -73,13 +102,16 @@ class SquareExpert(ScriptedExpert):
         self.across = self.grip == "across"
         super().reset(env, rng)
 
+    @property
+    def release_z(self) -> float:
+        """Nut height [m] at which the grip opens (depends on the grip in use)."""
+        return LOWER_NUT_Z_ACROSS if self.across else LOWER_NUT_Z
+
     def phases(self) -> list[Phase]:
         def handle(env):
             return np.array(env.raw.sim.data.site_xpos[self.handle_site])
 
         def grasp_R(env):
-            # grip site x axis along the nut's x axis (mod π): measured to lift the nut reliably,
-            # while closing across the handle (nut y) lost the nut in 2 of 4 trials
             def turn():
                 args = yaw_of(body_R(env, self.body)), yaw_of(self.R0), float(env.joint_positions()[6])
                 if self.grip == "auto":
@@ -107,7 +139,9 @@ class SquareExpert(ScriptedExpert):
 
         def at(s, env):
             def point():
-                out = 0.006 if self.across else 0.0  # along the handle, away from the ring
+                # 3 mm below the handle's centre: the pads then cover the nut's full height
+                # (6 mm above, they held its top 9 mm and the nut rolled ~5° in the grip)
+                out = GRIP_OUTSET if self.across else 0.0
                 return handle(env) + body_R(env, self.body) @ [out, 0, 0] + [0, 0, -0.003]
 
             return s.remember("grasp", point), grasp_R(env)
@@ -130,11 +164,11 @@ class SquareExpert(ScriptedExpert):
             return goal, place_R(env)
 
         def lower(s, env):
-            desired = [self.peg[0], self.peg[1], (0.94 if self.across else LOWER_NUT_Z)]
+            desired = [self.peg[0], self.peg[1], self.release_z]
             return s.carry_goal(env, self.body, desired, place_R(env), max_fix=MAX_FIX, window=FIX_WINDOW, vertical=True), place_R(env)
 
         def nut_low(s, env):
-            return nut_over_peg(s, env) and body_pos(env, self.body)[2] < (0.94 if self.across else LOWER_NUT_Z) + 0.005
+            return nut_over_peg(s, env) and body_pos(env, self.body)[2] < self.release_z + 0.005
 
         def release(s, env):
             # hold the command, not the measured eef: the OSC's 1-2 cm steady-state error would
