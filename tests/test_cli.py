@@ -42,6 +42,10 @@ def test_bench_sampling_prints_table_and_json():
         data["latency_ms"][data["fgo_default_mode"]] / data["latency_ms"]["dp3"], rel=1e-3)
     assert 0 < data["frequency_ops_share"] < 1
     assert "ms/chunk" in r.stderr  # the human table goes to stderr with --json
+    auto = data["fgo_auto"]  # what 'auto' measured, and the mode it reports
+    assert "fgo_" + auto["mode"] == data["fgo_default_mode"] and auto["measurements"] == 1
+    assert auto["batched_ms"] > 0 and auto["sequential_ms"] > 0
+    assert f"branch mode 'auto' chose {auto['mode']}" in r.stderr
 
 
 def test_bench_sampling_bad_device_is_clear():

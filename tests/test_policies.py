@@ -103,7 +103,9 @@ def test_batched_step_equals_naive_two_pass():
 
 @pytest.mark.parametrize("name,k,evals", [("dp3", 10, 10), ("fgo", 10, 18), ("fgo", 4, 6), ("dp3", 7, 7)])
 def test_first_call_runs_exactly_k_steps(name, k, evals):
-    policy = tiny_policy(name, scheduler=NoiseSchedulerConfig(num_inference_steps=k)).eval()
+    # a fixed branch mode: 'auto' would add its timing trials to the count on its first call
+    policy = tiny_policy(name, scheduler=NoiseSchedulerConfig(num_inference_steps=k),
+                         guidance=FrequencyGuidance(branch_mode="batched")).eval()
     calls = []
     policy.unet.register_forward_hook(lambda m, i, o: calls.append(i[0].shape[0]))
     out = policy.predict_action(tiny_obs(1), trace=False)
@@ -181,3 +183,40 @@ def test_pointnet_forward_matches_the_published_one_in_values_and_gradients():
     for a, b in zip(g, g_ref):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
     assert any(p.abs().sum() > 0 for p in g[:2])  # the first layer did get a gradient
+
+
+@torch.no_grad()
+def test_auto_mode_measures_with_trials_and_margin_then_rechecks_once(monkeypatch):
+    from fgo_studio.policies.fgo import FGOPolicy
+
+    policy = tiny_policy("fgo").eval()
+    key = policy._auto_key(2)
+    FGOPolicy._auto_log.pop(key, None)
+    FGOPolicy._auto_choice.pop(key, None)
+    timings = iter([{"batched": 1.0, "sequential": 0.97}, {"batched": 1.0, "sequential": 0.5}])
+    monkeypatch.setattr(FGOPolicy, "_measure_branch_modes", lambda self, *a: next(timings))
+    monkeypatch.setattr(FGOPolicy, "AUTO_RECHECK_STEPS", 8)
+    obs = tiny_obs(2)
+    policy.predict_action(obs)  # 8 two-branch steps: the first measures
+    rep = policy.auto_report(2)
+    assert rep["mode"] == "batched" and rep["measurements"] == 1  # 3 % faster is inside the 5 % margin
+    assert policy.branch_mode(2) == "batched"
+    policy.predict_action(obs)  # the re-check, warm: sequential now wins clearly
+    rep = policy.auto_report(2)
+    assert rep["mode"] == "sequential" and rep["measurements"] == 2 and rep["sequential_ms"] == 500.0
+    policy.predict_action(obs)  # no third measurement (the iterator would raise StopIteration)
+    assert policy.auto_report(2)["measurements"] == 2
+    FGOPolicy._auto_log.pop(key, None)
+    FGOPolicy._auto_choice.pop(key, None)
+
+
+@torch.no_grad()
+def test_batched_pass_runs_small_batches_without_onednn_and_restores_it():
+    """The batch-2 pass takes PyTorch's native convolution (as batch 1 does) and the same values."""
+    policy = tiny_policy("fgo", guidance=FrequencyGuidance(branch_mode="batched")).eval()
+    seen = []
+    policy.unet.register_forward_hook(lambda m, i, o: seen.append((i[0].shape[0], torch.backends.mkldnn.enabled)))
+    noise = torch.randn(1, 16, 4, generator=torch.Generator().manual_seed(2))
+    out = policy.predict_action(tiny_obs(1), initial_noise=noise).action_pred
+    assert (2, False) in seen and torch.backends.mkldnn.enabled
+    torch.testing.assert_close(out, _naive_fgo(policy, tiny_obs(1), noise), atol=1e-5, rtol=0)

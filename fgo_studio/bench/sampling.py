@@ -11,7 +11,8 @@ Variants:
     fgo_naive       both branches at every step, two passes (20 evals), as a plain loop would
 
 ``fgo_over_dp3_sampling`` uses the branch mode FGO picks by default on the device ('auto':
-batched on CUDA; on a CPU, whichever of the two it measured faster on its first call).
+batched on CUDA; on a CPU, whichever of the two its trials measured faster, with a margin for
+batched), and the output names that mode and the trial timings (``fgo_auto``).
 """
 
 from __future__ import annotations
@@ -139,6 +140,7 @@ def run(cfg: BenchSamplingConfig) -> dict:
     auto = build("fgo")
     auto.predict_action(obs, generator=g)  # lets 'auto' measure and choose on this device
     default_mode = "fgo_" + auto.branch_mode(1)
+    auto_report = auto.auto_report(1)  # None on CUDA (always batched)
     ops_ms = statistics.median(op_times) * 1e3
 
     # One training step (loss + backward + AdamW step) of each policy.
@@ -173,6 +175,7 @@ def run(cfg: BenchSamplingConfig) -> dict:
         "fgo_unet_params_m": round(fgo_b.n_parameters("unet") / 1e6, 2),
         "latency_ms": {k: round(v, 3) for k, v in med.items()},
         "fgo_default_mode": default_mode,
+        "fgo_auto": auto_report,
         "fgo_over_dp3_sampling": round(med[default_mode] / med["dp3"], 4),
         "fgo_batched_over_dp3": round(med["fgo_batched"] / med["dp3"], 4),
         "fgo_sequential_over_dp3": round(med["fgo_sequential"] / med["dp3"], 4),
@@ -194,6 +197,12 @@ def format_table(r: dict) -> str:
     for k, v in r["latency_ms"].items():
         mark = "  ← FGO default" if k == r["fgo_default_mode"] else ""
         lines.append(f"{k:<16}{v:>12.2f}{v / r['latency_ms']['dp3']:>9.3f}{mark}")
+    a = r.get("fgo_auto")
+    if a:
+        lines.append(f"branch mode 'auto' chose {a['mode']} (median of its trials: batched {a['batched_ms']:.2f} ms, "
+                     f"sequential {a['sequential_ms']:.2f} ms per two-branch step; {a['measurements']} measurement(s))")
+    else:
+        lines.append(f"branch mode 'auto' chose {r['fgo_default_mode'].removeprefix('fgo_')}")
     lines.append(f"frequency operators: {r['frequency_ops_ms']:.3f} ms per FGO call = {100 * r['frequency_ops_share']:.2f}% of it")
     ts = r["train_step_ms"]
     lines.append(f"training step (batch {r['train_batch']}): DP3 {ts['dp3']:.2f} ms, FGO {ts['fgo']:.2f} ms, "

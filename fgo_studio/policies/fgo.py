@@ -3,14 +3,29 @@ and sampled through sub-frequency manifolds of growing bandwidth (Algorithm 2)."
 
 from __future__ import annotations
 
+import contextlib
+import statistics
 import time
-from typing import Any
+from typing import Any, Iterator
 
 import torch
 
 from fgo_studio.frequency import low_pass
 from fgo_studio.policies.base import DiffusionPolicy, to_numpy
 from fgo_studio.schedules import guidance_schedule, sample_kfc_cutoffs
+
+
+@contextlib.contextmanager
+def _native_conv(on: bool) -> Iterator[None]:
+    """Run convolutions on PyTorch's native CPU kernels (oneDNN off) inside the block when ``on``."""
+    if not on or not torch.backends.mkldnn.enabled:
+        yield
+        return
+    torch.backends.mkldnn.enabled = False
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.enabled = True
 
 
 class FGOPolicy(DiffusionPolicy):
@@ -23,13 +38,30 @@ class FGOPolicy(DiffusionPolicy):
     Two branches run as one batch-2B pass ('batched') or as two passes ('sequential').
     ``branch_mode='auto'`` takes 'batched' on CUDA, where the second branch is almost free. On a
     CPU, a batch of 2 can cost more than two batches of 1 (compute-bound large networks) or much
-    less (small, overhead-bound ones), so 'auto' times both once per (network size, batch size,
-    thread count) on the first two-branch step and keeps the faster; the choice is shared by all
-    FGO policies in the process and reported by :meth:`branch_mode`.
+    less (small, overhead-bound ones), so 'auto' times both per (network size, batch size, thread
+    count): :data:`AUTO_TRIALS` alternating trials of each on the first two-branch step, once more
+    after :data:`AUTO_RECHECK_STEPS` steps, and 'sequential' only when it wins by
+    :data:`AUTO_MARGIN`. The choice is shared by all FGO policies in the process and reported by
+    :meth:`branch_mode` and :meth:`auto_report`.
     """
 
     uses_cutoff = True
     _auto_choice: dict[tuple, str] = {}
+    _auto_log: dict[tuple, dict[str, Any]] = {}
+    AUTO_TRIALS = 5
+    """Timed repetitions of each mode per measurement (the median is compared)."""
+    AUTO_MARGIN = 0.05
+    """'sequential' must beat 'batched' by this fraction (batched is one pass, so ties go to it)."""
+    AUTO_RECHECK_STEPS = 200
+    """Two-branch steps after the first measurement at which 'auto' measures once more (warm caches)."""
+    NATIVE_CONV_MAX_BATCH = 8
+    """On a CPU, batched passes up to this batch run the U-Net's convolutions on PyTorch's own path.
+
+    PyTorch sends a batch-1 ``conv1d`` of these shapes to its native kernel but any larger batch
+    to oneDNN, which reorders the weights and the activations (plain ↔ blocked layout) on every
+    call; at N = 16 those reorders cost more than the convolution, so a batch of 2 took as long
+    as a batch of 4 and about twice a batch of 1. On the native path a batch of 2 costs little
+    more than a batch of 1."""
 
     def _training_cutoff(self, k: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
         return sample_kfc_cutoffs(k, self.cfg.guidance, self.cfg.horizon, self.cfg.scheduler.num_train_timesteps, generator)
@@ -52,33 +84,53 @@ class FGOPolicy(DiffusionPolicy):
             return "batched"
         return FGOPolicy._auto_choice.get(self._auto_key(batch), "auto")
 
-    def _measure_branch_modes(self, branches: list[tuple[torch.Tensor, int]], t: torch.Tensor, cond: torch.Tensor) -> str:
-        """Time one batched and one sequential two-branch evaluation (best of 2 each)."""
-        def best(fn) -> float:
-            out = float("inf")
-            for _ in range(2):
-                t0 = time.perf_counter()
-                fn()
-                out = min(out, time.perf_counter() - t0)
-            return out
+    def auto_report(self, batch: int = 1) -> dict[str, Any] | None:
+        """What 'auto' measured for ``batch``: mode, median ms of each mode, measurements so far."""
+        rec = FGOPolicy._auto_log.get(self._auto_key(batch))
+        return None if rec is None else {k: v for k, v in rec.items() if k != "steps"}
 
-        t_batched = best(lambda: self._batched(branches, t, cond))
-        t_seq = best(lambda: [self._model(x, t, cond, f) for x, f in branches])
-        return "batched" if t_batched <= t_seq else "sequential"
+    def _measure_branch_modes(self, branches: list[tuple[torch.Tensor, int]], t: torch.Tensor, cond: torch.Tensor) -> dict[str, float]:
+        """Median seconds of one batched and one sequential two-branch evaluation, timed alternately."""
+        times: dict[str, list[float]] = {"batched": [], "sequential": []}
+        fns = {"batched": lambda: self._batched(branches, t, cond),
+               "sequential": lambda: [self._model(x, t, cond, f) for x, f in branches]}
+        for fn in fns.values():  # one untimed call each: first-call allocations
+            fn()
+        for i in range(self.AUTO_TRIALS):
+            for name in (("batched", "sequential") if i % 2 == 0 else ("sequential", "batched")):
+                t0 = time.perf_counter()
+                fns[name]()
+                times[name].append(time.perf_counter() - t0)
+        return {k: statistics.median(v) for k, v in times.items()}
+
+    def _auto_mode(self, branches: list[tuple[torch.Tensor, int]], t: torch.Tensor, cond: torch.Tensor) -> str:
+        """'auto' on a CPU: measure on the first two-branch step, again after AUTO_RECHECK_STEPS, keep the result."""
+        key = self._auto_key(cond.shape[0])
+        rec = FGOPolicy._auto_log.get(key)
+        if rec is None or (rec["measurements"] == 1 and rec["steps"] >= self.AUTO_RECHECK_STEPS):
+            ms = self._measure_branch_modes(branches, t, cond)
+            mode = "sequential" if ms["sequential"] < (1.0 - self.AUTO_MARGIN) * ms["batched"] else "batched"
+            rec = {"mode": mode, "batched_ms": 1e3 * ms["batched"], "sequential_ms": 1e3 * ms["sequential"],
+                   "measurements": 1 if rec is None else rec["measurements"] + 1, "steps": 0}
+            FGOPolicy._auto_log[key] = rec
+            FGOPolicy._auto_choice[key] = mode
+        rec["steps"] += 1
+        return rec["mode"]
 
     def _batched(self, branches: list[tuple[torch.Tensor, int]], t: torch.Tensor, cond: torch.Tensor) -> list[torch.Tensor]:
         b = cond.shape[0]
         x = torch.cat([x for x, _ in branches], dim=0)
         f = torch.cat([torch.full((b,), f, device=x.device, dtype=torch.long) for _, f in branches])
-        out = self.unet(x, t.expand(x.shape[0]), cond.repeat(len(branches), 1), f)
+        with _native_conv(x.device.type == "cpu" and x.shape[0] <= self.NATIVE_CONV_MAX_BATCH):
+            out = self.unet(x, t.expand(x.shape[0]), cond.repeat(len(branches), 1), f)
         return list(out.split(b, dim=0))
 
     def _run_branches(self, branches: list[tuple[torch.Tensor, int]], t: torch.Tensor, cond: torch.Tensor) -> list[torch.Tensor]:
         if len(branches) == 1:
             return [self._model(x, t, cond, f) for x, f in branches]
         mode = self.branch_mode(cond.shape[0])
-        if mode == "auto":
-            mode = FGOPolicy._auto_choice.setdefault(self._auto_key(cond.shape[0]), self._measure_branch_modes(branches, t, cond))
+        if self.cfg.guidance.branch_mode == "auto" and self.device.type != "cuda":
+            mode = self._auto_mode(branches, t, cond)
         if mode == "sequential":
             return [self._model(x, t, cond, f) for x, f in branches]
         return self._batched(branches, t, cond)
