@@ -56,8 +56,9 @@ def _client(url: str, hz: float, stop: threading.Event, sent: list[int]) -> None
         while not stop.is_set():
             a = 2 * math.pi * k / (hz * 8.0)  # one 8-second loop of 10 cm
             pos = [0.1 * math.sin(a), 1.1 + 0.05 * math.sin(2 * a), -0.3 + 0.1 * math.cos(a)]
+            grip = 0.0 if k % int(2 * hz) == 0 else 1.0  # a re-grip every 2 s ends any stale-stream hold
             ws.send(json.dumps({"type": "pose", "t": time.monotonic(), "hand": "right", "pos": pos,
-                                "quat": [1.0, 0.0, 0.0, 0.0], "trigger": 0.0, "grip": 1.0}))
+                                "quat": [1.0, 0.0, 0.0, 0.0], "trigger": 0.0, "grip": grip}))
             k += 1
             sent[0] = k
             next_t += period
@@ -116,12 +117,17 @@ def _phase(cfg: RecordBenchConfig, env, display_env=None) -> dict:
         src.close()
     lat = np.asarray(session.timing.latency_sent) * 1e3
     jit = np.asarray(session.timing.jitter) * 1e3
+    if not len(lat) or not len(jit):
+        from fgo_studio.errors import FGOStudioError
+
+        raise FGOStudioError(f"phase recorded no engaged step ({session.timing.steps} steps, stream {src.counts()}); the machine may be overloaded")
     return {"phase": "pointclouds" if display else "plain", "seconds": cfg.duration, "steps": session.timing.steps,
             "expected_steps": int(cfg.duration * env.spec.control_freq), "dropped": session.timing.dropped,
             "latency_ms_p50": float(np.percentile(lat, 50)), "latency_ms_p99": float(np.percentile(lat, 99)),
             "jitter_ms_p50": float(np.percentile(jit, 50)), "jitter_ms_p99": float(np.percentile(jit, 99)),
             "jitter_ms_max": float(jit.max()), "messages": src.counts()["accepted"], "sent": sent[0],
-            "renders": renders[0], "rejected": src.counts()["rejected"]}
+            "renders": renders[0], "rejected": src.counts()["rejected"], "engaged_steps": int(len(lat)),
+            "stale_disengages": src.counts()["stale_disengages"]}
 
 
 def main(argv: list[str], prog: str = "fgo-studio bench record") -> int:
@@ -146,10 +152,11 @@ def main(argv: list[str], prog: str = "fgo-studio bench record") -> int:
             display_env.close()
     print(f"bench record: task {cfg.task}, {cfg.duration:.0f} s per phase, poses at {cfg.send_hz:.0f} Hz, control at 20 Hz", file=out)
     print(f"{'phase':<12} {'latency p50':>12} {'latency p99':>12} {'jitter p50':>11} {'jitter p99':>11} {'jitter max':>11} "
-          f"{'steps':>7} {'dropped':>8}", file=out)
+          f"{'steps':>7} {'dropped':>8} {'stale':>6}", file=out)
     for r in rows:
         print(f"{r['phase']:<12} {r['latency_ms_p50']:>9.1f} ms {r['latency_ms_p99']:>9.1f} ms {r['jitter_ms_p50']:>8.1f} ms "
-              f"{r['jitter_ms_p99']:>8.1f} ms {r['jitter_ms_max']:>8.1f} ms {r['steps']:>7} {r['dropped']:>8}", file=out)
+              f"{r['jitter_ms_p99']:>8.1f} ms {r['jitter_ms_max']:>8.1f} ms {r['steps']:>7} {r['dropped']:>8} "
+              f"{r['stale_disengages']:>6}", file=out)
     if cfg.json:
         print(json.dumps({"task": cfg.task, "phases": rows}))
     return 0
