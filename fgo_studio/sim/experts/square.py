@@ -159,13 +159,16 @@ class SquareExpert(ScriptedExpert):
             tilt = np.degrees(np.arccos(np.clip(body_R(env, self.body)[2, 2], -1.0, 1.0)))
             return bool(np.linalg.norm(err) < 0.004 and abs(yaw) < np.radians(4) and tilt < 8.0)
 
+        def carry(s, env, z: float, vertical: bool):
+            R = place_R(env)
+            desired = [self.peg[0], self.peg[1], z]
+            return s.carry_goal(env, self.body, desired, R, max_fix=MAX_FIX, window=FIX_WINDOW, vertical=vertical), R
+
         def over(s, env):
-            goal = s.carry_goal(env, self.body, [self.peg[0], self.peg[1], CARRY_NUT_Z], place_R(env), max_fix=MAX_FIX, window=FIX_WINDOW)
-            return goal, place_R(env)
+            return carry(s, env, CARRY_NUT_Z, vertical=False)
 
         def lower(s, env):
-            desired = [self.peg[0], self.peg[1], self.release_z]
-            return s.carry_goal(env, self.body, desired, place_R(env), max_fix=MAX_FIX, window=FIX_WINDOW, vertical=True), place_R(env)
+            return carry(s, env, self.release_z, vertical=True)
 
         def nut_low(s, env):
             return nut_over_peg(s, env) and body_pos(env, self.body)[2] < self.release_z + 0.005
