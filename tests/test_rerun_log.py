@@ -44,6 +44,9 @@ def test_log_trace_reads_back_equal_to_the_in_memory_trace(ckpts, tmp_path, caps
                      "haar/x0_hat/A4", "haar/x0_hat/D1", "haar/x_t/D2"):
             assert f"/trace/{p}/{name}" in rrd, name
     assert {"/trace/compare/x0_hat_distance", "/trace/summary", "/world/fgo/x0_hat/executed"} <= set(rrd)
+    from rerun.chunk import RrdReader
+
+    assert len(RrdReader(out).blueprints()) == 1  # the default layout travels with the file
 
     for p in ("dp3", "fgo"):
         t = pair.traces[p]
@@ -75,6 +78,13 @@ def test_log_trace_untrained_weights_from_a_dataset(ckpts, tmp_path):
     assert "untrained weights" in summary
     steps, _ = series(rrd["/trace/fgo/f_t"], "denoise_step", "Scalars:scalars")
     assert len(steps) == 10  # the default preset's inference steps
+    # one checkpoint: the other policy gets untrained weights of the same config
+    _, _, fgo = ckpts
+    assert cli(["log", "trace", "--fgo", fgo, "--dataset", ds, "--out", str(tmp_path / "half.rrd")]) == 0
+    text = read_rrd(tmp_path / "half.rrd")["/trace/summary"]["static"][0]["TextDocument:text"][0]
+    assert "| weights | untrained weights | " + fgo in text
+    steps, _ = series(read_rrd(tmp_path / "half.rrd")["/trace/dp3/f_t"], "denoise_step", "Scalars:scalars")
+    assert len(steps) == INFERENCE_STEPS
 
 
 @pytest.mark.parametrize("case", ["missing", "swapped", "mismatch", "frame", "source", "suffix"])
