@@ -21,15 +21,15 @@ def test_square_is_a_regular_expert_and_the_old_flag_still_builds_it():
         make_expert("square", grip="sideways")
 
 
-@pytest.mark.parametrize("nut_yaw_deg", range(-180, 180, 7))
 @pytest.mark.parametrize("q7", [-1.5, 0.0, 0.8, 1.5])
-def test_place_turn_squares_the_nut_and_never_points_the_handle_away_from_the_robot(nut_yaw_deg, q7):
-    yaw = np.radians(nut_yaw_deg)
-    t = place_turn(yaw, q7)
-    heading = wrap_angle(yaw + t, 2 * np.pi)
-    assert min(abs(wrap_angle(heading - h, 2 * np.pi)) for h in HANDLE_HEADINGS) < 1e-9
-    assert abs(wrap_angle(heading, 2 * np.pi)) > np.radians(89)  # +x: 5.4 cm beyond the peg, out of reach
-    assert abs(t) <= np.pi + 1e-9
+def test_place_turn_squares_the_nut_and_never_points_the_handle_away_from_the_robot(q7):
+    for nut_yaw_deg in range(-180, 180, 7):
+        yaw = np.radians(nut_yaw_deg)
+        t = place_turn(yaw, q7)
+        heading = wrap_angle(yaw + t, 2 * np.pi)
+        assert min(abs(wrap_angle(heading - h, 2 * np.pi)) for h in HANDLE_HEADINGS) < 1e-9
+        assert abs(wrap_angle(heading, 2 * np.pi)) > np.radians(89)  # +x: 5.4 cm beyond the peg, out of reach
+        assert abs(t) <= np.pi + 1e-9
 
 
 def test_pick_turn_prefers_the_small_turn_unless_it_runs_the_wrist_onto_its_stop():
