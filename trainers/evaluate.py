@@ -105,7 +105,8 @@ class EvalConfig:
     max_steps: int | None = None
     """Cap on control steps per episode (default: the task's episode length)."""
     threads: int | None = None
-    """torch CPU threads (None = torch's default)."""
+    """torch CPU threads (None: 'fgo-studio eval' and eval jobs take a fair share of the cores, fgo_studio.cpu;
+    run_eval itself leaves torch's setting)."""
 
     def __post_init__(self) -> None:
         if not self.checkpoints:

@@ -38,7 +38,8 @@ class TrainConfig:
     """Seeds the weights, the data order (a function of (seed, epoch)) and the diffusion noise."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     threads: int | None = None
-    """torch CPU threads (None = torch's default). On a shared or busy CPU, 1 is often much faster."""
+    """torch CPU threads (None = a fair share of the cores beside the other fgo-studio processes, re-checked
+    during the run; fgo_studio.cpu)."""
     val_ratio: float = 0.1
     """Fraction of episodes held out for the validation loss."""
     val_every: int = 200
