@@ -85,6 +85,7 @@ def test_keep_freed_memory_takes_effect_on_glibc():
     assert keep_freed_memory() is True and keep_freed_memory() is True
 
 
+@pytest.mark.slow  # two real training processes: about 40 s on a busy 2-core CPU
 def test_two_train_jobs_started_in_one_tick_share_the_cores(claims, tmp_path):
     ds = make_synthetic_store(tmp_path / "ds.zarr", n_episodes=3, T=24, seed=2)
     jm = JobManager(tmp_path / "runs", max_concurrent=2)
