@@ -87,7 +87,8 @@ def test_replay_clouds_trail_cursor_and_lowpass_in_the_browser(dataset):
                 wait_until(lambda: int(np.argmax(x.action_plot.data[7])) == k, timeout=5, what="the cursor at the frame")
                 assert nodes["/replay/eef_trail"].points.shape[0] == k
                 # the low-pass preview, typed into the slider's field
-                cut = field(page, "Cut-off f")
+                cut = page.locator('xpath=//*[normalize-space(text())="Cutoff f"]/ancestor::div[.//input[@inputmode="decimal"]][1]'
+                                   '//input[@inputmode="decimal"]').first  # the slider's number field
                 cut.fill("3", force=True)
                 cut.press("Enter")
                 wait_until(lambda: x.lp_f.value == 3 and x.metrics.get("path_jerk_filtered", 1e9) < x.metrics["path_jerk_raw"],

@@ -97,7 +97,7 @@ class ReplayExtras:
             self.no_clouds = gui.add_markdown("The dataset has no point clouds.")
         self.trail_box = gui.add_checkbox("End-effector trail", initial_value=True)
         with gui.add_folder("Low-pass preview"):
-            self.lp_f = gui.add_slider("Cut-off f", min=0, max=CHUNK, step=1, initial_value=0, hint="L_f keeps the first f DCT coefficients (0 = off).")
+            self.lp_f = gui.add_slider("Cutoff f", min=0, max=CHUNK, step=1, initial_value=0, hint="L_f keeps the first f DCT coefficients (0 = off).")
             self.lp_mode = gui.add_dropdown("Over", options=(WHOLE, PER_CHUNK), initial_value=PER_CHUNK)
             self.metrics_md = gui.add_markdown("")
         self.action_plot = LivePlot(gui, "action target position", "frame",
