@@ -64,14 +64,16 @@ class StudioApp:
         import viser
         from mjviser import ViserMujocoScene
 
-        from fgo_studio.sim import make_env
+        from fgo_studio.data.sim_env import make_dataset_env
         from trainers.jobs import JobManager
         from viewers.context import StudioContext
         from viewers.panels import PANELS
         from viewers.scene_colors import scene_model
         from viewers.worker import Worker
 
-        self.env = env if env is not None else make_env(task, obs_mode="lowdim", seed=0)
+        # The model's random parameters (Lift's cube size) come from the datasets' model seed, so an
+        # episode recorded here renders and replays in the same model as generated ones.
+        self.env = env if env is not None else make_dataset_env(task, obs_mode="lowdim")
         self.server = viser.ViserServer(host=host, port=port, label="FGO Studio", verbose=verbose)
         self.host = host
         self._closed = False
