@@ -93,6 +93,8 @@ def build_policy_config(cfg: TrainConfig, obs_shapes: dict[str, tuple[int, ...]]
         pcfg = dataclasses.replace(
             pcfg, scheduler=dataclasses.replace(pcfg.scheduler, num_inference_steps=cfg.num_inference_steps)
         )
+    if cfg.guidance_overrides():
+        pcfg = dataclasses.replace(pcfg, guidance=dataclasses.replace(pcfg.guidance, **cfg.guidance_overrides()))
     return pcfg
 
 

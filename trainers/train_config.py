@@ -67,8 +67,26 @@ class TrainConfig:
     """Override the number of DDIM inference steps (default 10)."""
     obs_keys: tuple[str, ...] | None = None
     """Explicit observation keys (overrides --obs)."""
+    f_base: int | None = None
+    """FGO: override the base cut-off f_base in DCT coefficients (default 3; 0 <= f_base <= horizon)."""
+    p_base: float | None = None
+    """FGO: override p_base, the probability of training exactly at f_base (default 0.2; in [0, 1])."""
+    kfc_beta: float | None = None
+    """FGO: override the KFC decay β (default 0.5; 0 = no k-f coupling, 1 = linear bound)."""
+    guidance_schedule: Literal["linear", "cosine", "constant"] | None = None
+    """FGO: override the sampling schedule of f_t and ω_t (default linear)."""
+
+    def guidance_overrides(self) -> dict:
+        """The FrequencyGuidance fields this config overrides (``{}`` when none)."""
+        d = {"f_base": self.f_base, "p_base": self.p_base, "kfc_beta": self.kfc_beta, "schedule": self.guidance_schedule}
+        return {k: v for k, v in d.items() if v is not None}
 
     def __post_init__(self) -> None:
+        from fgo_studio.config import FrequencyGuidance
+
+        FrequencyGuidance(**self.guidance_overrides())  # its own range checks and messages
+        if self.f_base is not None and self.f_base > self.horizon:
+            raise ConfigError(f"f_base must be <= horizon, got {self.f_base=} > {self.horizon=}")
         if self.steps < 1:
             raise ConfigError(f"steps must be >= 1, got {self.steps=}")
         if self.batch_size < 1:

@@ -148,6 +148,11 @@ class TrainPanel(Panel):
             self.f_steps = gui.add_number("Steps", initial_value=2000, step=1)
             self.f_batch = gui.add_number("Batch size", initial_value=64, step=1)
             self.f_seed = gui.add_number("Seed", initial_value=0, step=1)
+            self.f_fbase = gui.add_number("f_base", initial_value=3, step=1, hint="FGO: base cut-off in DCT coefficients (0 … horizon).")
+            self.f_pbase = gui.add_number("p_base", initial_value=0.2, step=0.05, hint="FGO: probability of training exactly at f_base.")
+            self.f_beta = gui.add_number("KFC β", initial_value=0.5, step=0.05, hint="FGO: KFC decay; 0 = no k-f coupling, 1 = linear bound.")
+            self.f_schedule = gui.add_dropdown("Guidance schedule", options=("linear", "cosine", "constant"), initial_value="linear",
+                                               hint="FGO: sampling schedule of f_t and ω_t.")
             self.f_nproc = gui.add_number("Processes", initial_value=1, min=1, max=64, step=1,
                                           hint="> 1 trains under torchrun with DistributedDataParallel.")
             self.f_name = gui.add_text("Job name", initial_value="", hint="Folder name under runs/ (empty: generated).")
@@ -212,7 +217,8 @@ class TrainPanel(Panel):
         """The form's values as TrainConfig fields (not validated yet)."""
         return {"policy": self.f_policy.value, "dataset": self.f_dataset.value or "", "obs": self.f_obs.value,
                 "preset": self.f_preset.value, "steps": int(self.f_steps.value), "batch_size": int(self.f_batch.value),
-                "seed": int(self.f_seed.value)}
+                "seed": int(self.f_seed.value), "f_base": int(self.f_fbase.value), "p_base": float(self.f_pbase.value),
+                "kfc_beta": float(self.f_beta.value), "guidance_schedule": self.f_schedule.value}
 
     def start_training(self, config: dict[str, Any], nproc: int = 1, name: str | None = None):
         """Validate ``config`` with TrainConfig's own checks and submit a train job."""
