@@ -6,7 +6,10 @@ as a ticker at the control rate, states first. Save / Discard / Re-record / Rese
 machine, and so do the source's own events (VR buttons, the P/F/R/Y keys). Stop ends the session
 and queues the existing render job, which fills in the point clouds from the stored states.
 The tab shows the episode list, the loop jitter, the stream address, its connection state and
-the rejected-message counts. The end-effector target is drawn in the scene: a gizmo you drag
+the rejected-message counts. "Live point clouds" shows the clouds of the current state at
+:data:`LIVE_CLOUD_HZ`, for display only: the sim worker only copies the state (microseconds), and
+a separate render env on the compute worker turns it into clouds, so recording never waits on
+rendering and a frame still rendering when the next is due is skipped, not queued. The end-effector target is drawn in the scene: a gizmo you drag
 (gizmo input) or a frame that follows the target (other inputs).
 """
 
@@ -21,6 +24,8 @@ from viewers.panels.base import Panel, md_escape
 
 TICKER = "record"
 INPUTS = ("gizmo", "keyboard", "vr")
+LIVE_CLOUD_HZ = 2.0
+"""Rate of the live point-cloud display while recording [Hz] (display only, never stored)."""
 
 
 class RecordPanel(Panel):
@@ -45,6 +50,13 @@ class RecordPanel(Panel):
                                 hint="Created, or continued when it exists (same task).")
         self.vr_port = gui.add_number("VR port", initial_value=8765, min=0, max=65535, step=1,
                                       hint="Port of ws://127.0.0.1:PORT/ws and of the WebXR page (0: any free port).")
+        self.live_clouds = gui.add_checkbox("Live point clouds", initial_value=False,
+                                            hint=f"Show the cameras' point clouds of the current state at {LIVE_CLOUD_HZ:g} Hz "
+                                                 "(display only; rendered on the compute worker, never stored).")
+        self._render_env = None
+        self._cloud_pending = False
+        self.live_cloud_frames = 0
+        """Live cloud frames drawn so far (for tests and the status line)."""
         self.render_after = gui.add_checkbox("Render point clouds after", initial_value=True,
                                              hint="When the session stops, queue the job that renders point clouds from the stored states.")
         self.start_button = gui.add_button("Start recording", hint="Open the dataset and record from the chosen input.")
@@ -74,6 +86,11 @@ class RecordPanel(Panel):
 
             if isinstance(self.source, GizmoSource):
                 self.source.set_target(np.asarray(self.gizmo.position), np.asarray(self.gizmo.wxyz))
+
+        @self.live_clouds.on_update
+        def _(_) -> None:
+            if not self.live_clouds.value:  # hide what was drawn; a frame in flight redraws nothing after
+                self.compute(self._hide_live_clouds)
 
         @self.start_button.on_click
         def _(_) -> None:
@@ -111,6 +128,43 @@ class RecordPanel(Panel):
                 self.ctx.sim.submit(self.finish).result(timeout=10)
             except Exception:  # the worker is already gone: close here
                 self._close_session()
+        if self._render_env is not None:
+            self._render_env.close()
+            self._render_env = None
+
+    # --- compute worker --------------------------------------------------------------------------
+    def _hide_live_clouds(self) -> None:
+        for name, handle in list(self.server.scene._handle_from_node_name.items()):
+            if name.startswith("/record/live_cloud/"):
+                handle.remove()
+
+    def _draw_live_clouds(self, state: np.ndarray) -> int:
+        """Render the point clouds of ``state`` in the render env and draw them (compute worker).
+
+        Returns the number of points drawn. The render env is built on first use (a few
+        seconds) with the datasets' model seed, so its clouds match what ``dataset render``
+        stores later.
+        """
+        from fgo_studio.config import is_point_cloud_key
+        from fgo_studio.data.sim_env import make_dataset_env
+
+        try:
+            if self._render_env is None:
+                self._render_env = make_dataset_env(self.ctx.env.spec.name, obs_mode="pointcloud")
+            env = self._render_env
+            env.set_state(state)
+            obs = env.observe()
+            n = 0
+            for i, key in enumerate(sorted(k for k in obs if is_point_cloud_key(k))):
+                pts = np.asarray(obs[key], dtype=np.float32)
+                colour = np.array([(40, 160, 230), (240, 140, 40), (90, 200, 90)][i % 3], dtype=np.uint8)
+                self.server.scene.add_point_cloud(f"/record/live_cloud/{key}", points=pts,
+                                                  colors=np.broadcast_to(colour, pts.shape).copy(), point_size=0.004)
+                n += len(pts)
+            self.live_cloud_frames += 1
+            return n
+        finally:
+            self._cloud_pending = False
 
     # --- sim worker ------------------------------------------------------------------------------
     def open(self, kind: str, out: str, port: int) -> None:
@@ -168,6 +222,9 @@ class RecordPanel(Panel):
         alive = s.step(now)
         self.ctx.push_scene()
         self._ticks += 1
+        if self.live_clouds.value and not self._cloud_pending and self._ticks % max(1, round(1 / (LIVE_CLOUD_HZ * s.spec.dt))) == 0:
+            self._cloud_pending = True  # at most one frame in flight: a slow render skips frames
+            self.compute(self._draw_live_clouds, self.ctx.env.get_state())
         self._follow_target(force=s.resets != self._seen_resets)
         if self._ticks % 5 == 0:
             self.refresh()
