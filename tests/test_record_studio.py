@@ -91,7 +91,7 @@ def test_record_tab_keyboard_hotkeys_buttons_and_gizmo(studio):
     panel.input.value = "gizmo"
     press(page, "Start recording")
     wait_until(lambda: panel.session is not None and panel.session.recording, timeout=20, what="the gizmo session")
-    assert panel.gizmo.visible
+    assert panel.session.source.name == "gizmo" and panel.gizmo.visible
     g0 = np.asarray(panel.gizmo.position).copy()
     np.testing.assert_allclose(g0, panel.session.target[0], atol=1e-6)
     panel.gizmo.position = g0 + [0.0, 0.05, 0.0]

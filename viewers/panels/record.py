@@ -177,15 +177,18 @@ class RecordPanel(Panel):
         source.start()
         try:
             Path(out).parent.mkdir(parents=True, exist_ok=True)
-            self.session = RecordingSession(self.ctx.env, source, SessionConfig(out=out, realtime=True),
-                                            log=lambda line: self.ctx.notify("Record", line))
+            session = RecordingSession(self.ctx.env, source, SessionConfig(out=out, realtime=True),
+                                       log=lambda line: self.ctx.notify("Record", line))
         except Exception:
             source.close()
             raise
-        self.source = source
-        self._seen_resets = -1
+        # Everything the tab shows for the session is set up before the session is published, so a
+        # reader that sees `self.session` also sees its gizmo or target frame.
         self.gizmo.visible = kind == "gizmo"
         self.target_frame.visible = kind != "gizmo"
+        self.source = source
+        self._seen_resets = -1
+        self.session = session
         self._enable(True)
         self._last_tick = None
         self._follow_target(force=True)
