@@ -62,11 +62,19 @@ def studio(tmp_path):
         shutil.rmtree(profile, ignore_errors=True)
 
 
+def _wait_recording(panel, what: str) -> None:
+    """Wait until the session records and has stepped once: ``open`` (which ends by starting the
+    ticker, on the same sim worker) is then over, so nothing it sets up can land after the test's
+    own moves."""
+    wait_until(lambda: panel.session is not None and panel.session.recording and panel.session.status()["episode_steps"] >= 1,
+               timeout=30, what=what)
+
+
 def _keyboard_episode(panel, page) -> None:
     """Start with keyboard input, press I I U in the page, save: 2 cm forward, 1 cm up."""
     panel.input.value = "keyboard"
     press(page, "Start recording")
-    wait_until(lambda: panel.session is not None and panel.session.recording, timeout=20, what="the session to start")
+    _wait_recording(panel, "the session to start")
     p0 = panel.session.target[0]
     page.mouse.click(5, 5)  # focus the page, not a text field (hotkeys ignore inputs)
     for key in ("i", "i", "u"):
@@ -90,7 +98,7 @@ def test_record_tab_keyboard_hotkeys_buttons_and_gizmo(studio):
     # the gizmo: it starts at the robot; moving it (what viser runs on a drag) moves the target
     panel.input.value = "gizmo"
     press(page, "Start recording")
-    wait_until(lambda: panel.session is not None and panel.session.recording, timeout=20, what="the gizmo session")
+    _wait_recording(panel, "the gizmo session")
     assert panel.session.source.name == "gizmo" and panel.gizmo.visible
     g0 = np.asarray(panel.gizmo.position).copy()
     np.testing.assert_allclose(g0, panel.session.target[0], atol=1e-6)

@@ -12,6 +12,7 @@ import io
 import os
 import shutil
 import tempfile
+import time
 
 import numpy as np
 import pytest
@@ -121,10 +122,20 @@ def test_cube_is_visible_on_the_table_in_the_browser(env):
                     return patch(cx, cy), patch(tx, ty)
 
                 wait_until(lambda: client.camera.fov > 0, what="the browser camera")
+                # Software WebGL may need longer than one wait to draw new meshes: take frames until
+                # the scene stops changing (before) or the recolouring shows (after), up to a minute.
                 cube_before, table_before = pixels()
+                for _ in range(20):
+                    again = pixels()
+                    if np.abs(again[0] - cube_before).max() < 3 and np.abs(again[1] - table_before).max() < 3:
+                        break
+                    cube_before, table_before = again
                 assert recolor_scene(scene) >= 2
                 scene.update_from_mjdata(data)
                 cube_after, table_after = pixels()
+                deadline = time.monotonic() + 60
+                while np.abs(cube_after - table_after).max() <= 60 and time.monotonic() < deadline:
+                    cube_after, table_after = pixels()
             finally:
                 ctx.close()
                 shutil.rmtree(profile, ignore_errors=True)
