@@ -195,13 +195,16 @@ class RecordingSession:
         """The target commanded last: ``(pos (3,), R (3, 3), gripper)``."""
         return self._target_pos.copy(), self._target_R.copy(), self._gripper
 
-    def reset_scene(self, new_episode: bool = True) -> None:
-        """Reset the env (a fresh placement, or the same one to re-record) and drop unsaved steps."""
+    def reset_scene(self, new_episode: bool = True, seed: int | None = None) -> None:
+        """Reset the env (a fresh placement, or the same one to re-record) and drop unsaved steps.
+
+        ``seed``: reset to this placement (re-recording a saved episode reuses its seed).
+        """
         if new_episode:  # another placement at the same index after a discard; re-record keeps it
             n = self.store.n_episodes
             self._attempt = self._attempt + 1 if n == self._last_index else 0
             self._last_index = n
-        self._seed = reset_seed(self.config.seed, self.store.n_episodes, self._attempt)
+        self._seed = reset_seed(self.config.seed, self.store.n_episodes, self._attempt) if seed is None else int(seed)
         self.env.reset(seed=self._seed)
         self._target_pos, self._target_R = self.env.eef_pose()
         self._gripper = -1.0
@@ -248,6 +251,30 @@ class RecordingSession:
         self.reset_scene(new_episode=True)
         return rec
 
+    def rerecord(self) -> EpisodeRecord | None:
+        """Re-record: restart the episode in progress from its placement or, when none has a step
+        yet, remove the episode this session saved last (one atomic commit) and record it again
+        from the same placement. Returns the removed episode's record, or None.
+
+        Only episodes saved in this session are removed; older ones of a continued dataset are
+        never touched.
+        """
+        last = self.saved[-1] if self.saved else None
+        if self.episode_steps == 0 and last is not None and last.index == self.store.n_episodes - 1:
+            teleop = dict(self.store.attrs.get("teleop", {"episodes": []}))
+            teleop["episodes"] = [e for e in teleop.get("episodes", []) if e.get("index") != last.index]
+            self.store.drop_last_episode(attrs_update={"teleop": teleop})
+            self.saved.pop()
+            self.log(f"removed saved episode {last.index} ({last.steps} steps); re-recording it from the same placement")
+            self._last_index = last.index
+            self.reset_scene(new_episode=False, seed=last.seed)
+            return last
+        if self.state == "recording" and self.episode_steps:
+            self.discarded += 1
+            self.log(f"re-recording the episode ({self.episode_steps} steps dropped)")
+        self.reset_scene(new_episode=False)
+        return None
+
     def _handle(self, name: str) -> bool:
         """Apply one event or command; returns True when the scene was reset."""
         if name == "start":
@@ -260,10 +287,7 @@ class RecordingSession:
             self.discard()
             return True
         elif name == "rerecord":
-            if self.state == "recording":
-                self.discarded += 1
-                self.log(f"re-recording the episode ({self.episode_steps} steps dropped)")
-            self.reset_scene(new_episode=False)
+            self.rerecord()
             return True
         elif name == "stop":
             self.stopped = True

@@ -5,7 +5,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-APT_PACKAGES=(libegl1 libgl1 libgles2 libosmesa6 libglib2.0-0 libgomp1 libusb-1.0-0 chromium)
+APT_PACKAGES=(libegl1 libgl1 libgles2 libosmesa6 libglib2.0-0 libgomp1 libusb-1.0-0 chromium openssl)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

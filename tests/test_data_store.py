@@ -244,3 +244,35 @@ def test_reader_beside_a_live_writer_sees_only_commits(tmp_path):
         reader.refresh()
         assert reader.episode_ends.tolist() == [5, 11]
         np.testing.assert_array_equal(reader.get_episode(1)["sim_state"], synthetic_episode(1, 6)["sim_state"])
+
+
+def test_drop_last_episode_is_atomic_and_a_torn_drop_is_repaired(tmp_path):
+    p = _make(tmp_path / "d.zarr", (5, 7, 3))
+    with ReplayStore.open(p, mode="a") as w:
+        assert w.drop_last_episode(attrs_update={"note": "dropped"}) == 2
+        assert w.n_episodes == 2 and w.n_steps == 12 and w.attrs["note"] == "dropped"
+    dp3 = zarr.open(str(p), "r")
+    assert dp3["meta"]["episode_ends"][:].tolist() == [5, 12]
+    assert {dp3["data"][k].shape[0] for k in dp3["data"]} == {12}
+    # a SIGKILL right after the commit point (the arrays still hold the dropped rows): readers see
+    # two episodes, the writer's open truncates the marked tail, and appending works again
+    root = zarr.open(str(p), "r+")
+    with ReplayStore.open(p, mode="a") as w:
+        w._commit(n_episodes=1, appending={"n_episodes": 1, "n_steps": 5, "new_keys": []})
+    assert ReplayStore.open(p).n_episodes == 1 and root["data"]["action"].shape[0] == 12
+    with ReplayStore.open(p, mode="a") as w:
+        assert root["data"]["action"].shape[0] == 5 and root["meta"]["episode_ends"][:].tolist() == [5]
+        w.append_episode(synthetic_episode(9, 4))
+    r = ReplayStore.open(p)
+    assert r.episode_ends.tolist() == [5, 9]
+    np.testing.assert_array_equal(r.get_episode(1)["action"], synthetic_episode(9, 4)["action"])
+    with ReplayStore.open(p, mode="a") as w:
+        w.drop_last_episode()
+        w.drop_last_episode()
+        assert w.n_episodes == 0
+        with pytest.raises(DatasetError, match="no episode to drop"):
+            w.drop_last_episode()
+        w.append_episode(synthetic_episode(3, 2))
+    assert ReplayStore.open(p).episode_ends.tolist() == [2]
+    with pytest.raises(DatasetError, match="read-only"):
+        ReplayStore.open(p).drop_last_episode()

@@ -85,6 +85,45 @@ def test_rerecord_restarts_from_the_same_placement_and_discard_draws_a_new_one(e
         s.close()
 
 
+def test_rerecord_after_a_save_removes_that_episode_and_records_it_again(env, tmp_path):
+    from fgo_studio.data.generate import generate_dataset
+
+    out = str(tmp_path / "rr.zarr")
+    generate_dataset("lift", 1, out=out, obs_mode="lowdim", progress=False)  # an older episode
+    before = ReplayStore.open(out).get_episode(0)["action"]
+    s = RecordingSession(env, KeyboardSource(), SessionConfig(out=out, realtime=False, auto_start=False))
+    try:
+        s.command("start")
+        for _ in range(6):
+            s.step()
+        s.command("save")
+        s.step()
+        saved = s.saved[-1]
+        assert saved.index == 1 and ReplayStore.open(out).n_episodes == 2
+        s.command("rerecord")  # nothing recorded since the save: the saved episode goes
+        s.step()
+        assert s.saved == [] and s._seed == saved.seed and s.state == "idle"
+        with ReplayStore.open(out) as r:
+            assert r.n_episodes == 1 and r.attrs["teleop"]["episodes"] == []
+            np.testing.assert_array_equal(r.get_episode(0)["action"], before)
+        env_state = env.get_state()
+        env.reset(seed=saved.seed)
+        np.testing.assert_allclose(env_state[1:], env.get_state()[1:], atol=1e-9)  # the same placement
+        s.command("rerecord")  # nothing of this session left to remove: the older episode stays
+        s.step()
+        assert ReplayStore.open(out).n_episodes == 1
+        s.command("start")
+        for _ in range(4):
+            s.step()
+        s.command("save")
+        s.step()
+    finally:
+        s.close()
+    with ReplayStore.open(out) as r:
+        assert r.episode_lengths.tolist()[1] == 4 and r.attrs["teleop"]["episodes"][0]["index"] == 1
+        assert r.attrs["teleop"]["episodes"][0]["seed"] == saved.seed
+
+
 def test_recording_continues_an_existing_dataset_and_refuses_another_task(env, tmp_path):
     from fgo_studio.data.generate import generate_dataset
 

@@ -214,3 +214,37 @@ def test_the_webxr_page_is_served_at_root():
         assert e.value.code == 404
     finally:
         src.close()
+
+
+def test_tls_serves_the_page_and_the_stream_with_the_users_certificate(tmp_path):
+    """--certfile/--keyfile: https page and wss stream with a self-signed certificate made here."""
+    import shutil
+    import ssl
+    import subprocess
+
+    from fgo_studio.errors import ConfigError
+
+    if shutil.which("openssl") is None:
+        pytest.fail("openssl is needed to make the test certificate (scripts/setup.sh installs it)")
+    cert, key = tmp_path / "cert.pem", tmp_path / "key.pem"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1", "-subj", "/CN=127.0.0.1",
+                    "-addext", "subjectAltName=IP:127.0.0.1", "-keyout", str(key), "-out", str(cert)],
+                   check=True, capture_output=True, timeout=60)
+    src = _source(certfile=str(cert), keyfile=str(key))
+    try:
+        assert src.address.startswith("wss://127.0.0.1:") and src.page_url.startswith("https://127.0.0.1:")
+        trust = ssl.create_default_context(cafile=str(cert))
+        with urllib.request.urlopen(src.page_url, timeout=5, context=trust) as r:
+            assert "navigator.xr" in r.read().decode()
+        with pytest.raises(urllib.error.URLError):  # an untrusting client is turned away by TLS itself
+            urllib.request.urlopen(src.page_url, timeout=5, context=ssl.create_default_context())
+        with connect(src.address, ssl=trust) as ws:
+            assert json.loads(ws.recv(timeout=5))["role"] == "controller"
+            ws.send(pose_msg([0.1, 1.0, -0.2]))
+            wait_until(lambda: src.counts()["accepted"] == 1, what="the pose to arrive over wss")
+        with pytest.raises(Exception):  # plain ws:// to a TLS server does not get a session
+            connect(src.address.replace("wss://", "ws://"), open_timeout=3)
+    finally:
+        src.close()
+    with pytest.raises(ConfigError, match="cannot load TLS certificate"):
+        _source(certfile=str(key), keyfile=str(key))

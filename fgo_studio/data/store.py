@@ -690,6 +690,35 @@ class ReplayStore:
         self._ends = np.append(self._ends, np.int64(stop))
         return self._n - 1
 
+    def drop_last_episode(self, attrs_update: Mapping[str, Any] | None = None) -> int:
+        """Remove the last committed episode atomically (re-record); returns its index.
+
+        The commit record with one episode fewer is the commit point, written together with an
+        ``appending`` mark on the tail it leaves, so a SIGKILL before the arrays are truncated is
+        repaired by the next ``mode="a"`` open exactly like a torn append. Partial (rendered) keys
+        that covered the episode cover one fewer. ``attrs_update`` goes in the same commit.
+        """
+        self._require_writer()
+        if not self._n:
+            raise DatasetError(f"dataset {self.path!r} has no episode to drop")
+        attrs_extra = dict(attrs_update or {})
+        bad = [k for k in attrs_extra if k in ("schema_version", "n_episodes", "keys", "partial", "partial_info", "appending")]
+        if bad:
+            raise DatasetError(f"attributes {bad} are owned by the store")
+        n = self._n - 1
+        stop = int(self._ends[n - 1]) if n else 0
+        partial = {k: min(v, n) for k, v in self._partial.items()}
+        self._commit(**attrs_extra, n_episodes=n, partial=partial,
+                     appending={"n_episodes": n, "n_steps": stop, "new_keys": []})
+        self._ends = self._ends[:n]
+        data = self._root["data"]
+        for key in set(self._keys) | set(self._partial):
+            arr = data[self._view(key).name]
+            arr.resize((stop, *arr.shape[1:]))
+        self._root["meta"]["episode_ends"].resize((n,))
+        self._commit(_drop=("appending",))
+        return n
+
     # --- rendered (derived) keys, filled episode by episode -------------------
     def begin_derived_key(self, key: str, step_shape: tuple[int, ...], dtype: Any = np.float32, restart: bool = False) -> int:
         """Start (or resume) a rendered key; returns the first episode it still lacks.

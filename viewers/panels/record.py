@@ -62,7 +62,7 @@ class RecordPanel(Panel):
         self.start_button = gui.add_button("Start recording", hint="Open the dataset and record from the chosen input.")
         self.save_button = gui.add_button("Save episode", disabled=True)
         self.discard_button = gui.add_button("Discard episode", disabled=True)
-        self.rerecord_button = gui.add_button("Re-record", disabled=True, hint="Drop this episode and restart from the same placement.")
+        self.rerecord_button = gui.add_button("Re-record", disabled=True, hint="Restart the episode in progress from its placement; right after a save, remove the episode just saved and record it again.")
         self.reset_button = gui.add_button("Reset scene", disabled=True, hint="Drop this episode and reset to a new placement.")
         self.success_button = gui.add_button("Mark success", disabled=True)
         self.stop_button = gui.add_button("Stop session", disabled=True, hint="Close the dataset and queue the point-cloud render job.")
