@@ -93,3 +93,40 @@ def test_unknown_baseline_and_bad_cutoff():
     assert isinstance(make_controller(pol, "lowpass2").policy, LowPassPolicy)
     with pytest.raises(ConfigError, match="cut-off"):
         LowPassPolicy(pol, 17)
+
+
+def test_sampling_ablations_change_the_fgo_schedule_and_refuse_dp3():
+    """EvalConfig's sample_* overrides (the experiment's sampling ablations) reach the sampler."""
+    from types import SimpleNamespace
+
+    import torch
+
+    from fgo_studio.errors import ConfigError
+    from tests._policy_helpers import tiny_obs, tiny_policy
+    from trainers.evaluate import EvalConfig, apply_sampling_overrides
+
+    def trace_of(over):
+        pol = tiny_policy("fgo")
+        if over:
+            apply_sampling_overrides([SimpleNamespace(config=pol.cfg, policy=pol)], EvalConfig(checkpoints=("x",), **over).sampling_overrides())
+        with torch.no_grad():
+            out = pol.predict_action(tiny_obs(1), generator=torch.Generator().manual_seed(0), trace=True)
+        return out, [(s.cutoff, s.weight, s.evaluated) for s in out.trace.steps]
+
+    base, steps = trace_of({})
+    assert steps[0][1] == 0.0 and steps[-1][1] == 1.0 and any(e == ("base", "fine") for *_, e in steps)
+    full, steps = trace_of({"sample_f_base": 16})  # f_t = N throughout: one full-band branch per step, like DP3
+    assert {(c, e) for c, _, e in steps} == {(16, ("base",))}
+    fine, steps = trace_of({"sample_schedule": "constant", "sample_weight": 1.0})
+    # one branch per step (at f_t = f_base the two coincide), f_t still ramping up to N
+    assert all(w == 1.0 and len(e) == 1 for _, w, e in steps) and steps[0][0] < steps[-1][0] == 16
+    assert [e for *_, e in steps[1:]] == [("fine",)] * (len(steps) - 1)
+    assert not torch.allclose(base.action, full.action) and not torch.allclose(base.action, fine.action)
+    dp3 = tiny_policy("dp3")
+    with pytest.raises(ConfigError, match="apply to FGO checkpoints"):
+        apply_sampling_overrides([SimpleNamespace(config=dp3.cfg, policy=dp3)], {"f_base": 16})
+    with pytest.raises(ConfigError, match="horizon"):
+        pol = tiny_policy("fgo")
+        apply_sampling_overrides([SimpleNamespace(config=pol.cfg, policy=pol)], {"f_base": 17})
+    with pytest.raises(ConfigError, match="sample_schedule='constant'"):
+        EvalConfig(checkpoints=("x",), sample_weight=0.5)

@@ -41,6 +41,24 @@ def test_smoothness_experiment_smoke(tmp_path):
     assert again["rows"] == res["rows"]
     assert "eval 0 of 5 methods" in again["timings_s"]
 
+    # Ablations asked for later: finished evaluations stay; one FGO is trained with p_base = 0 and
+    # FGO's own checkpoint is sampled with f_base = N.
+    from dataclasses import replace
+
+    abl = run_smoothness(replace(args, ablations=("full_band", "p_base0")))
+    assert [r["method"] for r in abl["rows"]][5:] == ["FGO, f_base = N = 16 (sampled like DP3)", "FGO, p_base = 0"]
+    assert {k: os.stat(tmp_path / "exp" / "eval" / f"{k}.json").st_mtime_ns for k in keys} == stamps
+    ev = json.loads((tmp_path / "exp" / "results.json").read_text())["evaluations"]
+    assert ev["fgo_full_band"]["sampling_overrides"] == {"f_base": 16} and ev["fgo"]["sampling_overrides"] == {}
+    assert ev["fgo_full_band"]["checkpoints"][0]["checkpoint"] == ev["fgo"]["checkpoints"][0]["checkpoint"]
+    assert "fgo_p_base0" in ev["fgo_p_base0"]["checkpoints"][0]["checkpoint"]
+    from fgo_studio.checkpoint import load_checkpoint
+
+    trained = load_checkpoint(ev["fgo_p_base0"]["checkpoints"][0]["checkpoint"]).config
+    assert trained.policy == "fgo" and trained.guidance.p_base == 0.0
+    assert load_checkpoint(ev["fgo"]["checkpoints"][0]["checkpoint"]).config.guidance.p_base == 0.2
+    assert set(abl["val_loss"]) == {"DP3", "FGO", "FGO_P_BASE0"}
+
 
 @pytest.mark.slow
 def test_smoothness_over_seeds_reports_mean_and_std(tmp_path):

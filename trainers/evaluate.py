@@ -107,8 +107,25 @@ class EvalConfig:
     threads: int | None = None
     """torch CPU threads (None: 'fgo-studio eval' and eval jobs take a fair share of the cores, fgo_studio.cpu;
     run_eval itself leaves torch's setting)."""
+    sample_schedule: Literal["linear", "cosine", "constant"] | None = None
+    """FGO sampling ablation: override the checkpoint's f_t/ω_t schedule ('constant' fixes ω = sample_weight)."""
+    sample_weight: float | None = None
+    """FGO sampling ablation: the constant ω of sample_schedule='constant' (default 1 = fine branch only)."""
+    sample_f_base: int | None = None
+    """FGO sampling ablation: override f_base at sampling; f_base = horizon keeps f_t = N at every step
+    (the fine branch over the full band: FGO's network sampled like DP3)."""
+
+    def sampling_overrides(self) -> dict[str, Any]:
+        """The FrequencyGuidance fields this evaluation overrides at sampling (``{}`` when none)."""
+        d = {"schedule": self.sample_schedule, "constant_weight": self.sample_weight, "f_base": self.sample_f_base}
+        return {k: v for k, v in d.items() if v is not None}
 
     def __post_init__(self) -> None:
+        from fgo_studio.config import FrequencyGuidance
+
+        FrequencyGuidance(**self.sampling_overrides())  # its own range checks and messages
+        if self.sample_weight is not None and self.sample_schedule != "constant":
+            raise ConfigError(f"sample_weight needs sample_schedule='constant', got {self.sample_schedule=}")
         if not self.checkpoints:
             raise ConfigError("give at least one checkpoint to evaluate")
         if self.episodes < 1:
@@ -129,6 +146,17 @@ class EvalConfig:
         if "checkpoints" in d:
             d["checkpoints"] = tuple(d["checkpoints"])
         return EvalConfig(**d)
+
+
+def apply_sampling_overrides(loaded: list, over: dict[str, Any]) -> None:
+    """Replace the guidance of every loaded FGO policy with ``over`` applied (sampling ablations)."""
+    for ck in loaded:
+        if ck.config.policy != "fgo":
+            raise ConfigError(f"sampling overrides {sorted(over)} apply to FGO checkpoints; {ck.config.policy!r} was given")
+        if over.get("f_base", 0) > ck.config.horizon:
+            raise ConfigError(f"sample_f_base must be <= the checkpoint's horizon {ck.config.horizon}, got {over['f_base']}")
+        pol = ck.policy
+        pol.cfg = dataclasses.replace(pol.cfg, guidance=dataclasses.replace(pol.cfg.guidance, **over))
 
 
 def run_config_of(checkpoint: str | os.PathLike) -> dict[str, Any]:
@@ -253,6 +281,9 @@ def run_eval(cfg: EvalConfig, cancel: Any = None, run_dir: str | os.PathLike | N
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     loaded = [load_checkpoint(p, map_location=device) for p in cfg.checkpoints]  # fail early on a bad file
+    over = cfg.sampling_overrides()
+    if over:
+        apply_sampling_overrides(loaded, over)
     uses_pc = [any(is_point_cloud_key(k) for k in ck.config.obs_shape_dict) for ck in loaded]
     obs_mode = cfg.obs if cfg.obs != "auto" else ("pointcloud" if any(uses_pc) else "lowdim")
     run_cfg = run_config_of(cfg.checkpoints[0])
@@ -266,6 +297,7 @@ def run_eval(cfg: EvalConfig, cancel: Any = None, run_dir: str | os.PathLike | N
     model_seed = MODEL_SEED if model_seed is None else int(model_seed)
     env = make_dataset_env(task, obs_mode=obs_mode, model_seed=model_seed)
     results: dict[str, Any] = {"task": task, "obs_mode": obs_mode, "model_seed": model_seed, "baseline": cfg.baseline, "seeds": seeds,
+                               "sampling_overrides": over,
                                "episodes": cfg.episodes, "device": str(device), "time": time.time(), "checkpoints": []}
     try:
         total = len(loaded) * len(seeds)

@@ -58,6 +58,11 @@ class SmoothnessArgs:
     """Cut-offs of the post-hoc low-pass baselines applied to DP3's chunks (one evaluation each)."""
     ensemble: bool = True
     """Also evaluate DP3 with ACT-style temporal ensembling."""
+    ablations: tuple[Literal["cosine", "omega1", "full_band", "p_base0", "no_kfc"], ...] = ()
+    """FGO ablations, each evaluated on the same seeds. Sampling ablations reuse FGO's checkpoint:
+    cosine (cosine f_t/ω_t schedule), omega1 (constant ω = 1: the fine branch only, f_t still ramping),
+    full_band (f_base = N: f_t = N at every step, FGO's network sampled like DP3). Training ablations
+    train one more FGO each with the same budget: p_base0 (p_base = 0), no_kfc (KFC β = 0)."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     threads: int | None = 1
     """torch CPU threads. 1 by default: on a 2-core CPU shared with the simulator (or with other
@@ -113,13 +118,31 @@ def _map(fn, items: list, parallel: int) -> list:
         return list(pool.map(fn, items))
 
 
-def _method_evals(args: SmoothnessArgs) -> list[tuple[str, str, str]]:
-    """``(key, label, baseline)`` of every evaluation, in table order; the policy is the key's prefix."""
-    out = [("dp3", "DP3", "none")]
-    out += [(f"dp3_lowpass{f}", f"DP3 + low-pass (f={f})", f"lowpass{f}") for f in sorted(args.lowpass)]
+TRAIN_ABLATIONS = {"p_base0": ("FGO, p_base = 0", {"p_base": 0.0}), "no_kfc": ("FGO, no KFC (β = 0)", {"kfc_beta": 0.0})}
+"""Training ablations: label and TrainConfig overrides of the extra FGO run ``runs/fgo_<name>``."""
+
+
+def _sampling_ablations(horizon: int) -> dict[str, tuple[str, dict]]:
+    """Sampling ablations of FGO's checkpoint: label and EvalConfig overrides."""
+    return {"cosine": ("FGO, cosine schedule", {"sample_schedule": "cosine"}),
+            "omega1": ("FGO, constant ω = 1 (fine branch only)", {"sample_schedule": "constant", "sample_weight": 1.0}),
+            "full_band": (f"FGO, f_base = N = {horizon} (sampled like DP3)", {"sample_f_base": horizon})}
+
+
+def _method_evals(args: SmoothnessArgs, horizon: int = 16) -> list[tuple[str, str, str, str, dict]]:
+    """``(key, label, baseline, run, eval overrides)`` of every evaluation, in table order; ``run``
+    names the trained policy (``runs/<run>``)."""
+    out = [("dp3", "DP3", "none", "dp3", {})]
+    out += [(f"dp3_lowpass{f}", f"DP3 + low-pass (f={f})", f"lowpass{f}", "dp3", {}) for f in sorted(args.lowpass)]
     if args.ensemble:
-        out.append(("dp3_ensemble", "DP3 + temporal ensemble", "ensemble"))
-    out.append(("fgo", "FGO", "none"))
+        out.append(("dp3_ensemble", "DP3 + temporal ensemble", "ensemble", "dp3", {}))
+    out.append(("fgo", "FGO", "none", "fgo", {}))
+    sampling = _sampling_ablations(horizon)
+    for name in args.ablations:
+        if name in sampling:
+            out.append((f"fgo_{name}", sampling[name][0], "none", "fgo", sampling[name][1]))
+        else:
+            out.append((f"fgo_{name}", TRAIN_ABLATIONS[name][0], "none", f"fgo_{name}", {}))
     return out
 
 
@@ -135,6 +158,7 @@ def _finished_eval(path: Path, cfg) -> dict | None:
         return None
     seeds = list(range(cfg.seed, cfg.seed + cfg.episodes))
     same = (r.get("seeds") == seeds and r.get("baseline") == cfg.baseline
+            and r.get("sampling_overrides", {}) == cfg.sampling_overrides()
             and [Path(c["checkpoint"]).resolve() for c in r.get("checkpoints", [])] == [Path(c).resolve() for c in cfg.checkpoints]
             and r.get("max_steps", cfg.max_steps) == cfg.max_steps)
     return r if same else None
@@ -145,11 +169,11 @@ def _point(label: str, agg: dict) -> dict:
             "jerk_mean": agg["jerk_rms"]["mean"], "jerk_std": agg["jerk_rms"]["std"]}
 
 
-def _val_curves(root: Path) -> dict[str, tuple[list[int], list[float]]]:
+def _val_curves(root: Path, names: list[str]) -> dict[str, tuple[list[int], list[float]]]:
     from trainers.run_folder import read_events
 
     curves = {}
-    for name in ("dp3", "fgo"):
+    for name in names:
         evs = read_events(root / "runs" / name / "events.jsonl", "val") if (root / "runs" / name / "events.jsonl").exists() else []
         curves[name.upper()] = ([int(e["step"]) for e in evs], [float(e["val_loss"]) for e in evs])
     return curves
@@ -173,30 +197,30 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
     _phase("generate", t0, timings)
 
     t0 = time.perf_counter()
-    names = ("dp3", "fgo")
-    cfgs = [TrainConfig(dataset=str(data), out=str(root / "runs" / name), policy=name, preset=args.preset, obs=args.obs,
-                        steps=args.train_steps, batch_size=args.batch_size, seed=args.seed, device=args.device,
+    runs = {"dp3": {}, "fgo": {}, **{f"fgo_{a}": TRAIN_ABLATIONS[a][1] for a in args.ablations if a in TRAIN_ABLATIONS}}
+    cfgs = [TrainConfig(dataset=str(data), out=str(root / "runs" / name), policy=name.split("_")[0], preset=args.preset,
+                        obs=args.obs, steps=args.train_steps, batch_size=args.batch_size, seed=args.seed, device=args.device,
                         threads=args.threads, resume=True, ckpt_every=max(1, args.train_steps // 4),
-                        val_every=max(1, args.train_steps // 20)) for name in names]
-    ckpts = dict(zip(names, _map(_train_one, cfgs, args.parallel)))
-    _phase("train dp3 + fgo", t0, timings)
+                        val_every=max(1, args.train_steps // 20), **over) for name, over in runs.items()]
+    ckpts = dict(zip(runs, _map(_train_one, cfgs, args.parallel)))
+    _phase(f"train {' + '.join(runs)}", t0, timings)
 
     common = dict(episodes=args.episodes, seed=args.seed, device=args.device, threads=args.threads, max_steps=args.max_steps,
                   task=args.task)
     t0 = time.perf_counter()
     # Every evaluation uses the same seeds seed..seed+episodes-1, so splitting them over processes
     # keeps the comparison paired. Finished evaluations of the same question are kept (resume).
-    methods = _method_evals(args)
-    eval_cfgs = {key: EvalConfig(checkpoints=(ckpts[key.split("_")[0]],), baseline=baseline,
-                                 out=str(root / "eval" / f"{key}.json"), **common) for key, _, baseline in methods}
+    methods = _method_evals(args, cfgs[0].horizon)
+    eval_cfgs = {key: EvalConfig(checkpoints=(ckpts[run],), baseline=baseline, out=str(root / "eval" / f"{key}.json"), **common, **over)
+                 for key, _, baseline, run, over in methods}
     evals = {key: _finished_eval(Path(c.out), c) for key, c in eval_cfgs.items()}
     todo = [key for key, r in evals.items() if r is None]
     for key, r in zip(todo, _map(_eval_one, [eval_cfgs[k] for k in todo], args.parallel)):
         evals[key] = r
     _phase(f"eval {len(todo)} of {len(methods)} methods", t0, timings)
 
-    rows = [results_rows(evals[key], label)[0] for key, label, _ in methods]
-    aggs = {key: evals[key]["checkpoints"][0]["aggregate"] for key, _, _ in methods}
+    rows = [results_rows(evals[key], label)[0] for key, label, *_ in methods]
+    aggs = {key: evals[key]["checkpoints"][0]["aggregate"] for key, *_ in methods}
     j_dp3, j_fgo = aggs["dp3"]["jerk_rms"]["mean"], aggs["fgo"]["jerk_rms"]["mean"]
     jerk_change = 100.0 * (j_fgo - j_dp3) / j_dp3 if j_dp3 else float("nan")
     header = (f"{args.task.capitalize()}, obs **{args.obs}**, {args.demos} demonstrations (noise: {args.noise}), "
@@ -204,9 +228,9 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
               f"{args.episodes} evaluation episodes on the same seeds {args.seed}..{args.seed + args.episodes - 1}, "
               "latest checkpoint (EMA).")
     title = f"{args.task}, {args.obs}, {args.demos} demos, {args.train_steps} steps, {args.episodes} episodes, seed {args.seed}"
-    points = [_point(label, aggs[key]) for key, label, _ in methods]
+    points = [_point(label, aggs[key]) for key, label, *_ in methods]
     plot_tradeoff(points, root / "success_vs_jerk.png", title)
-    curves = _val_curves(root)
+    curves = _val_curves(root, list(runs))
     plot_val_loss(curves, root / "val_loss.png", title)
     table = format_table(rows)
     md = "\n".join([
