@@ -23,7 +23,9 @@ class PointNetXYZ(nn.Module):
     ReLU and its backward over the largest per-point tensor, and pools with ``max`` (its
     backward scatters to the arg-max instead of comparing every point with the maximum, as
     ``amax``'s does). Ties (repeated padding points) get the whole gradient at one copy instead
-    of shares; the weight gradients are the same sum. The parameters are unchanged.
+    of shares; the weight gradients are the same sum. The parameters are unchanged. With
+    autograd on, the stack runs with gradients only at each channel's winning point
+    (:meth:`_pool_at_argmax`).
     """
 
     def __init__(self, hidden: tuple[int, ...], out_dim: int) -> None:
@@ -39,12 +41,38 @@ class PointNetXYZ(nn.Module):
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         layers = list(self.mlp)
         last_relu = bool(layers) and isinstance(layers[-1], nn.ReLU)
-        h = points
-        for layer in layers[:-1] if last_relu else layers:
-            h = layer(h)
-        h = h.max(dim=-2).values
+        body = layers[:-1] if last_relu else layers
+        if layers and torch.is_grad_enabled() and not points.requires_grad:
+            h = self._pool_at_argmax(points, body)
+        else:
+            h = points
+            for layer in body:
+                h = layer(h)
+            h = h.max(dim=-2).values
         return self.projection(torch.relu(h) if last_relu else h)
 
+    @staticmethod
+    def _pool_at_argmax(points: torch.Tensor, body: list[nn.Module]) -> torch.Tensor:
+        """``max_P body(points)`` ``(..., P, 3) → (..., C)`` with autograd through the winning points only.
+
+        The max-pool's gradient reaches, per channel, only the point that wins it, and every
+        per-point layer (Linear, LayerNorm, ReLU) acts on each point alone, so no other point gets
+        any gradient. Training therefore runs the stack once without autograd over all ``P``
+        points to find each channel's arg-max, then again with autograd over just those ``C``
+        points (``C = 128`` of ``P = 512`` at cpu-small): the pooled values and all gradients are
+        the ones of the full pass (up to float rounding of the smaller matrix products), while the
+        backward pass and the saved activations shrink by ``P / C``. Written by hand because no
+        library op fuses a per-point MLP with its max-pool's sparse backward.
+        """
+        with torch.no_grad():
+            h = points
+            for layer in body:
+                h = layer(h)
+            idx = h.max(dim=-2).indices  # (..., C): the point that wins each channel (faster than argmax here)
+        win = torch.gather(points, -2, idx.unsqueeze(-1).expand(*idx.shape, points.shape[-1]))  # (..., C, 3)
+        for layer in body:
+            win = layer(win)  # (..., C, C): row c is channel c's winning point
+        return torch.diagonal(win, dim1=-2, dim2=-1)
 
 def reference_forward(net: PointNetXYZ, points: torch.Tensor) -> torch.Tensor:
     """DP3's PointNet forward written as published (``amax`` over ``ReLU(LN(·))``): the check and the
