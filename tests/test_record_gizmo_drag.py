@@ -13,15 +13,13 @@ from __future__ import annotations
 
 import contextlib
 import os
-import shutil
-import tempfile
 
 import numpy as np
 import pytest
 
 from fgo_studio.data.store import ReplayStore
 from tests._record_helpers import wait_until
-from tests.test_record_studio import CHROMIUM, CHROMIUM_ARGS, press
+from tests._browser import CHROMIUM, press, record_tab_page
 
 VIEWPORT = (640, 480)
 ARROW = 0.15
@@ -78,34 +76,8 @@ def _aim(pos, point, pixel, fov, width, height) -> np.ndarray:
 
 @pytest.fixture
 def studio(tmp_path):
-    from playwright.sync_api import sync_playwright
-
-    from viewers.app import StudioApp
-    from viewers.panels.record import RecordPanel
-    from viewers.panels.simulation import SimulationPanel
-
-    app = StudioApp(task="lift", host="127.0.0.1", port=0, verbose=False, workspace=tmp_path / "ws",
-                    panels=[SimulationPanel, RecordPanel])
-    profile = tempfile.mkdtemp(prefix="fgo-gizmo-chromium-")
-    try:
-        with sync_playwright() as pw:
-            ctx = pw.chromium.launch_persistent_context(profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
-                                                        viewport={"width": VIEWPORT[0], "height": VIEWPORT[1]})
-            try:
-                page = ctx.new_page()
-                page.set_default_timeout(120_000)  # the first frames parse the scene's meshes: ~30 s on a loaded 2-core CPU
-                page.goto(app.url)
-                page.wait_for_selector("canvas")
-                page.get_by_role("button", name="Reset").wait_for()
-                wait_until(lambda: len(app.server.get_clients()) == 1, timeout=60, what="the browser to connect")
-                press(page, "Record", role="tab")
-                page.get_by_role("button", name="Start recording").wait_for()
-                yield app, app.ctx.panel(RecordPanel), page
-            finally:
-                ctx.close()
-    finally:
-        app.close()
-        shutil.rmtree(profile, ignore_errors=True)
+    with record_tab_page(tmp_path, viewport=VIEWPORT, connect_timeout=60) as studio:
+        yield studio
 
 
 def _set_camera(cam, pos, look_at, fov) -> None:

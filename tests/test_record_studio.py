@@ -5,61 +5,23 @@ disk and the render job that the end of a session queues."""
 from __future__ import annotations
 
 import os
-import shutil
-import tempfile
 
 import numpy as np
 import pytest
 
 from fgo_studio.data.store import ReplayStore
+from tests._browser import CHROMIUM, press, record_tab_page
 from tests._record_helpers import wait_until
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-]
 # slow: a studio page with software WebGL takes minutes on a loaded 2-core machine (2.5 min measured)
 pytestmark = [pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="Debian chromium is not installed (scripts/setup.sh)"),
               pytest.mark.slow]
 
 
-def press(page, name: str, role: str = "button") -> None:
-    """A real mouse click on ``name`` (``force``: software WebGL makes Playwright's wait for two
-    identical animation frames take long on a shared 2-core machine)."""
-    page.get_by_role(role, name=name, exact=True).click(force=True)
-
-
 @pytest.fixture
 def studio(tmp_path):
-    from playwright.sync_api import sync_playwright
-
-    from viewers.app import StudioApp
-    from viewers.panels.record import RecordPanel
-    from viewers.panels.simulation import SimulationPanel
-
-    app = StudioApp(task="lift", host="127.0.0.1", port=0, verbose=False, workspace=tmp_path / "ws",
-                    panels=[SimulationPanel, RecordPanel])
-    profile = tempfile.mkdtemp(prefix="fgo-record-chromium-")
-    try:
-        with sync_playwright() as pw:
-            ctx = pw.chromium.launch_persistent_context(profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
-                                                        viewport={"width": 640, "height": 480})
-            try:
-                page = ctx.new_page()
-                page.set_default_timeout(120_000)  # the first frames parse the scene's meshes: ~30 s on a loaded 2-core CPU
-                page.goto(app.url)
-                page.wait_for_selector("canvas")
-                page.get_by_role("button", name="Reset").wait_for()
-                wait_until(lambda: len(app.server.get_clients()) == 1, timeout=30, what="the browser to connect")
-                press(page, "Record", role="tab")
-                page.get_by_role("button", name="Start recording").wait_for()
-                yield app, app.ctx.panel(RecordPanel), page
-            finally:
-                ctx.close()
-    finally:
-        app.close()
-        shutil.rmtree(profile, ignore_errors=True)
+    with record_tab_page(tmp_path) as studio:
+        yield studio
 
 
 def _wait_recording(panel, what: str) -> None:
