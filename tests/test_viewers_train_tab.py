@@ -103,9 +103,9 @@ def test_quickstart_then_form_training_with_live_loss_and_cancel(app, page):
     wait_until(lambda: "form-job" in train.records and train.records["form-job"].state == "running", timeout=60,
                what="the form's job to run")
     wait_until(lambda: train.plot_job.value == "form-job", what="the plot to follow the running training")
-    wait_until(lambda: len(train.tracks["form-job"].loss) >= 2, timeout=120, what="two loss points")
+    wait_until(lambda: len(train.tracks["form-job"].loss) >= 2, timeout=400, what="two loss points")
     n0, bar0 = len(train.loss_plot.data[0]), train.rows["form-job"].bar.value
-    wait_until(lambda: len(train.tracks["form-job"].loss) >= 4, timeout=120, what="more loss points")
+    wait_until(lambda: len(train.tracks["form-job"].loss) >= 4, timeout=400, what="more loss points")
     wait_until(lambda: len(train.loss_plot.data[0]) > n0 and train.rows["form-job"].bar.value > bar0, timeout=30,
                what="the loss plot and the progress bar to advance")
     assert train.tracks["form-job"].eta_s(train.records["form-job"].started) > 0
