@@ -182,6 +182,9 @@ def test_fuzzed_stream_never_writes_a_bad_step(tmp_path):
         wait_until(lambda: src.counts()["handled"] == sent, timeout=10, what="the oversized message to be counted")
         with connect(src.address) as ws:  # still serving, and the controller slot is free again
             assert json.loads(ws.recv(timeout=5))["role"] == "controller"
+            # on a fast machine the whole stream takes under a second (11 steps were seen): let
+            # the episode grow long enough to check its steps before saving it
+            wait_until(lambda: session.episode_steps > 40, timeout=30, what="the episode to reach 40 steps")
             ws.send(json.dumps({"type": "event", "name": "save"}))
             wait_until(lambda: session.saved, timeout=10, what="the episode to be saved")
     finally:
