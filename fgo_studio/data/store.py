@@ -50,6 +50,9 @@ from fgo_studio.data.schema import (
 
 _LOCK_NAME = ".lock"
 
+_OWNED_ATTRS = ("schema_version", "n_episodes", "keys", "partial", "partial_info", "appending")
+"""Root attributes the store writes itself; callers may not set them."""
+
 RECORD_ATTRS = ("n_episodes", "keys", "partial")
 """Root attributes of our commit record; a zarr with none of them and no schema is DP3's own."""
 
@@ -621,7 +624,7 @@ class ReplayStore:
         """
         self._require_writer()
         attrs_extra = dict(attrs_update or {})
-        bad = [k for k in attrs_extra if k in ("schema_version", "n_episodes", "keys", "partial", "partial_info", "appending")]
+        bad = [k for k in attrs_extra if k in _OWNED_ATTRS]
         if bad:
             raise DatasetError(f"attributes {bad} are owned by the store")
         ep = {k: np.asarray(v) for k, v in episode.items()}
@@ -702,7 +705,7 @@ class ReplayStore:
         if not self._n:
             raise DatasetError(f"dataset {self.path!r} has no episode to drop")
         attrs_extra = dict(attrs_update or {})
-        bad = [k for k in attrs_extra if k in ("schema_version", "n_episodes", "keys", "partial", "partial_info", "appending")]
+        bad = [k for k in attrs_extra if k in _OWNED_ATTRS]
         if bad:
             raise DatasetError(f"attributes {bad} are owned by the store")
         n = self._n - 1
@@ -773,7 +776,7 @@ class ReplayStore:
     def update_attrs(self, **attrs: Any) -> None:
         """Set user attributes (not the commit record), atomically."""
         self._require_writer()
-        bad = [k for k in attrs if k in ("schema_version", "n_episodes", "keys", "partial", "partial_info", "appending")]
+        bad = [k for k in attrs if k in _OWNED_ATTRS]
         if bad:
             raise DatasetError(f"attributes {bad} are owned by the store")
         self._commit(**attrs)
