@@ -21,9 +21,11 @@ class PolicyEMA:
     Args:
         policy: the policy being trained.
         cfg: power and max decay.
+        foreach: update all parameters with one multi-tensor op (False: diffusers' per-parameter
+            loop, the same arithmetic; kept for ``bench train``'s before/after).
     """
 
-    def __init__(self, policy: nn.Module, cfg: EMAConfig | None = None) -> None:
+    def __init__(self, policy: nn.Module, cfg: EMAConfig | None = None, foreach: bool = True) -> None:
         from diffusers.training_utils import EMAModel
 
         cfg = cfg or EMAConfig()
@@ -35,7 +37,7 @@ class PolicyEMA:
         self.model.eval().requires_grad_(False)
         self._ema = EMAModel(
             self.model.parameters(), decay=cfg.max_decay, min_decay=0.0,
-            use_ema_warmup=True, inv_gamma=1.0, power=cfg.power,
+            use_ema_warmup=True, inv_gamma=1.0, power=cfg.power, foreach=foreach,
         )
 
     @property

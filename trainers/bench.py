@@ -8,10 +8,12 @@ embedding) and, unless ``--eval-episodes 0``, evaluation episodes per minute on 
 
 ``--obs pointcloud`` times DP3's published observation (two 512-point clouds, 16-D
 proprioception, two observation steps), where the PointNet encoder dominates the step.
-``--reference`` adds DP3 and FGO rows whose PointNet runs the published forward
-(``fgo_studio.networks.dp3_encoder.reference_forward``) in the same rounds: the before/after of
-the encoder's faster forward, with the same weights and the same values. Freed large buffers are
-kept by ``malloc`` for every row unless ``--no-keep-memory`` (that setting is per process).
+A step is what ``trainers.train`` runs: loss, backward, AdamW (fused) and the EMA update
+(multi-tensor). ``--reference`` adds DP3 and FGO rows that run the step as published in the same
+rounds: the PointNet's published forward (``fgo_studio.networks.dp3_encoder.reference_forward``),
+torch's default (per-parameter) AdamW and diffusers' per-parameter EMA loop, with the same weights
+and the same values; the before/after. Freed large buffers are kept by ``malloc`` for every row
+unless ``--no-keep-memory`` (that setting is per process).
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ class BenchTrainArgs:
     points: int = 512
     """Points per cloud with --obs pointcloud."""
     reference: bool = False
-    """Also time DP3 and FGO with the published PointNet forward (before/after; --obs pointcloud)."""
+    """Also time DP3 and FGO with the published PointNet forward, default AdamW and per-parameter EMA (before/after)."""
     keep_memory: bool = True
     """Let malloc keep freed large buffers (fgo_studio.cpu.keep_freed_memory), as training does."""
     batch_size: int = 64
@@ -85,7 +87,9 @@ def main(argv: list[str], prog: str) -> int:
     from trainers.distributed import resolve_device
 
     from fgo_studio.cpu import keep_freed_memory
+    from fgo_studio.ema import PolicyEMA
     from fgo_studio.networks import dp3_encoder
+    from trainers.train import make_ema, make_optimizer
 
     dev = resolve_device(args.device)
     if args.threads:
@@ -96,25 +100,31 @@ def main(argv: list[str], prog: str) -> int:
     batch = {"obs": {k: v.to(dev) for k, v in batch["obs"].items()}, "action": batch["action"].to(dev)}
     stats = {"action": {"min": -np.ones(10), "max": np.ones(10)},
              **{k: {"min": -3 * np.ones(s[-1]), "max": 3 * np.ones(s[-1])} for k, s in shapes.items()}}
-    names = ["dp3", "fgo"] + (["dp3-ref", "fgo-ref"] if args.reference and args.obs == "pointcloud" else [])
+    names = ["dp3", "fgo"] + (["dp3-ref", "fgo-ref"] if args.reference else [])
     setups = {}
     for name in names:
         torch.manual_seed(0)
         pol = make_policy(make_policy_config(name.removesuffix("-ref"), shapes, 10, preset=args.preset))
         pol.set_normalizer_stats(stats)
         pol.to(dev).train()
-        opt = torch.optim.AdamW(pol.parameters(), lr=1e-4, betas=(0.95, 0.999), weight_decay=1e-6)
-        setups[name] = (pol, opt, torch.Generator(device=dev).manual_seed(0))
+        if name.endswith("-ref"):  # the step as published: torch's default AdamW, per-parameter EMA loop
+            opt = torch.optim.AdamW(pol.parameters(), lr=1e-4, betas=(0.95, 0.999), weight_decay=1e-6)
+            ema = PolicyEMA(pol, pol.cfg.ema, foreach=False)
+        else:  # the step as trainers.train runs it
+            opt = make_optimizer(pol.parameters(), 1e-4, (0.95, 0.999), 1e-6)
+            ema = make_ema(pol, pol.cfg.ema)
+        setups[name] = (pol, opt, ema, torch.Generator(device=dev).manual_seed(0))
     fast_forward = dp3_encoder.PointNetXYZ.forward
 
     def step(name: str) -> None:
-        pol, opt, g = setups[name]
+        pol, opt, ema, g = setups[name]
         dp3_encoder.PointNetXYZ.forward = dp3_encoder.reference_forward if name.endswith("-ref") else fast_forward
         try:
             loss = pol.compute_loss(batch, generator=g)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+            ema.step(pol)
         finally:
             dp3_encoder.PointNetXYZ.forward = fast_forward
 
@@ -164,7 +174,7 @@ def main(argv: list[str], prog: str) -> int:
         print(f"{k:<8} {step_ms[k]:>10.1f} {sps[k]:>10.1f}")
     print(f"FGO/DP3 step-time ratio: {ratio:.3f} (target <= 1.05)")
     for k, v in speedup.items():
-        print(f"{k.upper()} speed-up over the published PointNet forward ({k}-ref): {v:.2f}x")
+        print(f"{k.upper()} speed-up over the published step ({k}-ref): {v:.2f}x")
     if eps_per_min is not None:
         print(f"evaluation (FGO, Lift {args.obs}, {args.eval_max_steps} steps max): {eps_per_min:.2f} episodes/min")
     if args.json:

@@ -8,6 +8,7 @@ xyz (already normalised per axis by the policy's normaliser, never rescaled per 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from fgo_studio.config import NetworkConfig, is_point_cloud_key
@@ -48,7 +49,7 @@ class PointNetXYZ(nn.Module):
             h = points
             for layer in body:
                 h = layer(h)
-            h = h.max(dim=-2).values
+            h = h.amax(dim=-2)  # no indices needed without autograd (several times faster than max)
         return self.projection(torch.relu(h) if last_relu else h)
 
     @staticmethod
@@ -65,14 +66,34 @@ class PointNetXYZ(nn.Module):
         library op fuses a per-point MLP with its max-pool's sparse backward.
         """
         with torch.no_grad():
-            h = points
-            for layer in body:
-                h = layer(h)
-            idx = h.max(dim=-2).indices  # (..., C): the point that wins each channel (faster than argmax here)
+            idx = _body_in_place(points, body).max(dim=-2).indices  # (..., C): each channel's winning point
         win = torch.gather(points, -2, idx.unsqueeze(-1).expand(*idx.shape, points.shape[-1]))  # (..., C, 3)
         for layer in body:
             win = layer(win)  # (..., C, C): row c is channel c's winning point
         return torch.diagonal(win, dim1=-2, dim2=-1)
+
+def _body_in_place(points: torch.Tensor, body: list[nn.Module]) -> torch.Tensor:
+    """The per-point stack ``(..., P, 3) → (..., P, C)`` without autograd, reusing buffers where it can.
+
+    ``matmul`` then an in-place bias add instead of ``linear`` (whose ``addmm`` first copies the
+    broadcast bias into the whole output), and in-place ReLU: on ``P = 1024`` these copies cost
+    about a fifth of the pass. Only the arg-max is taken from this pass; the pooled values are
+    recomputed by the modules themselves (:meth:`PointNetXYZ._pool_at_argmax`).
+    """
+    h = points
+    for layer in body:
+        if isinstance(layer, nn.Linear):
+            h = torch.matmul(h, layer.weight.t())
+            if layer.bias is not None:
+                h.add_(layer.bias)
+        elif isinstance(layer, nn.LayerNorm):
+            h = F.layer_norm(h, layer.normalized_shape, layer.weight, layer.bias, layer.eps)
+        elif isinstance(layer, nn.ReLU):
+            h = h.relu_() if h is not points else torch.relu(h)
+        else:
+            h = layer(h)
+    return h
+
 
 def reference_forward(net: PointNetXYZ, points: torch.Tensor) -> torch.Tensor:
     """DP3's PointNet forward written as published (``amax`` over ``ReLU(LN(·))``): the check and the
