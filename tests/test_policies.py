@@ -170,8 +170,8 @@ def test_pointnet_forward_matches_the_published_one_in_values_and_gradients():
 
     torch.manual_seed(0)
     net = PointNetXYZ((8, 16, 32), 12)
-    pts = torch.randn(5, 40, 3)
-    pts[:, 30:] = pts[:, :10]  # padded clouds repeat points
+    pts = torch.randn(2, 3, 40, 3)  # (B, To, P, 3)
+    pts[..., 30:, :] = pts[..., :10, :]  # padded clouds repeat points
     grads = []
     for fwd in (PointNetXYZ.forward, reference_forward):
         net.zero_grad()
@@ -183,6 +183,19 @@ def test_pointnet_forward_matches_the_published_one_in_values_and_gradients():
     for a, b in zip(g, g_ref):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
     assert any(p.abs().sum() > 0 for p in g[:2])  # the first layer did get a gradient
+
+
+def test_pointnet_distinct_winners_map_back_to_every_channel():
+    """The distinct-winner slots and each channel's slot give back the winner of every channel."""
+    from fgo_studio.networks.dp3_encoder import _unique_winners
+
+    g = torch.Generator().manual_seed(1)
+    win = torch.randint(0, 64, (6, 20), generator=g)
+    win[2] = 7  # one point wins every channel
+    slots, inv = _unique_winners(win)
+    assert torch.equal(torch.gather(slots, 1, inv), win)
+    assert slots.shape[1] == max(len(torch.unique(r)) for r in win)
+    assert (inv[2] == 0).all()
 
 
 @torch.no_grad()

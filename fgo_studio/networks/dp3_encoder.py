@@ -59,18 +59,42 @@ class PointNetXYZ(nn.Module):
         The max-pool's gradient reaches, per channel, only the point that wins it, and every
         per-point layer (Linear, LayerNorm, ReLU) acts on each point alone, so no other point gets
         any gradient. Training therefore runs the stack once without autograd over all ``P``
-        points to find each channel's arg-max, then again with autograd over just those ``C``
-        points (``C = 128`` of ``P = 512`` at cpu-small): the pooled values and all gradients are
-        the ones of the full pass (up to float rounding of the smaller matrix products), while the
-        backward pass and the saved activations shrink by ``P / C``. Written by hand because no
-        library op fuses a per-point MLP with its max-pool's sparse backward.
+        points to find each channel's arg-max, then again with autograd over just the distinct
+        winners (at most ``C = 128`` of ``P = 512`` at cpu-small, often far fewer): the pooled
+        values and all gradients are the ones of the full pass (up to float rounding of the
+        smaller matrix products), while the backward pass and the saved activations shrink by
+        ``P / U`` or more. Written by hand because no library op fuses a per-point MLP with its
+        max-pool's sparse backward.
         """
+        lead, n_pts = points.shape[:-2], points.shape[-2]
+        pts = points.reshape(-1, n_pts, points.shape[-1])  # (M, P, 3), M = prod(lead)
         with torch.no_grad():
-            idx = _body_in_place(points, body).max(dim=-2).indices  # (..., C): each channel's winning point
-        win = torch.gather(points, -2, idx.unsqueeze(-1).expand(*idx.shape, points.shape[-1]))  # (..., C, 3)
+            idx = _body_in_place(pts, body).max(dim=-2).indices  # (M, C): each channel's winning point
+            slots, inv = _unique_winners(idx)  # (M, U) distinct winners per frame; (M, C) slot of each channel
+        win = torch.gather(pts, -2, slots.unsqueeze(-1).expand(*slots.shape, pts.shape[-1]))  # (M, U, 3)
         for layer in body:
-            win = layer(win)  # (..., C, C): row c is channel c's winning point
-        return torch.diagonal(win, dim1=-2, dim2=-1)
+            win = layer(win)  # (M, U, C): row u is the u-th distinct winning point
+        pooled = torch.gather(win, -2, inv.unsqueeze(-2)).squeeze(-2)  # (M, C): channel c at its winner
+        return pooled.reshape(*lead, pooled.shape[-1])
+
+
+def _unique_winners(idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Distinct winning points per frame: ``idx`` ``(M, C)`` → ``slots`` ``(M, U)``, ``inv`` ``(M, C)``.
+
+    ``slots[m, inv[m, c]] == idx[m, c]``; ``U`` is the largest number of distinct winners in a
+    frame (rows with fewer repeat point 0 in the unused slots). A trained PointNet lets one point
+    win many channels (on Can's eye-in-hand camera about 40 distinct points win 128 channels), so
+    the autograd pass runs over ``U`` points instead of ``C``.
+    """
+    s, order = idx.sort(dim=-1)
+    new = torch.ones_like(s, dtype=torch.bool)
+    new[:, 1:] = s[:, 1:] != s[:, :-1]
+    rank = new.cumsum(-1) - 1  # (M, C): slot of each sorted entry
+    slots = torch.zeros(idx.shape[0], int(rank.max()) + 1, dtype=idx.dtype, device=idx.device)
+    slots.scatter_(1, rank, s)
+    inv = torch.empty_like(idx).scatter_(1, order, rank)
+    return slots, inv
+
 
 def _body_in_place(points: torch.Tensor, body: list[nn.Module]) -> torch.Tensor:
     """The per-point stack ``(..., P, 3) → (..., P, C)`` without autograd, reusing buffers where it can.
