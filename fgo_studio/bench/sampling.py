@@ -143,13 +143,13 @@ def run(cfg: BenchSamplingConfig) -> dict:
     auto_report = auto.auto_report(1)  # None on CUDA (always batched)
     ops_ms = statistics.median(op_times) * 1e3
 
-    # One training step (loss + backward + AdamW step) of each policy.
+    # One training step (loss + backward + AdamW step, as trainers.train makes it) of each policy.
     train_ms: dict[str, float] = {}
     tb = cfg.train_batch
     batch = {"obs": {k: torch.rand((tb, 2, *s), device=dev) * 2 - 1 for k, s in shapes.items()},
              "action": torch.rand((tb, 16, 10), device=dev) * 2 - 1}
     models = {"dp3": build("dp3").train(), "fgo": build("fgo").train()}
-    opts = {k: torch.optim.AdamW(m.parameters(), lr=1e-4) for k, m in models.items()}
+    opts = {k: torch.optim.AdamW(m.parameters(), lr=1e-4, fused=True) for k, m in models.items()}
     step_times: dict[str, list[float]] = {k: [] for k in models}
     for i in range(cfg.train_steps + 1):
         for k, m in models.items():
