@@ -36,13 +36,20 @@ def plot_tradeoff(points: Sequence[dict[str, Any]], path: str | os.PathLike, tit
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    for i, p in enumerate(points):
-        colour = "#d62728" if p["method"] == "FGO" else ("#1f77b4" if p["method"] == "DP3" else f"C{2 + i % 7}")
+    # A legend, not labels beside the points: methods often land on top of each other.
+    others = ["C2", "C4", "C5", "C6", "C7", "C8", "C9", "C1", "C3"]  # never FGO's red or DP3's blue
+    fig, ax = plt.subplots(figsize=(6.4, 4.4 + 0.22 * ((len(points) + 1) // 2)))
+    n_other = 0
+    for p in points:
+        name = p["method"]
+        if name in ("FGO", "DP3"):
+            colour, marker, size = ("#d62728", "o", 9) if name == "FGO" else ("#1f77b4", "o", 7)
+        else:
+            colour, n_other = others[n_other % len(others)], n_other + 1
+            marker, size = ("s", 6) if name.startswith("FGO") else ("D", 5)
         ax.errorbar(p["jerk_mean"], 100 * p["success_mean"], xerr=p["jerk_std"], yerr=100 * p["success_std"],
-                    fmt="o", color=colour, capsize=3, markersize=8 if p["method"] == "FGO" else 6)
-        ax.annotate(p["method"], (p["jerk_mean"], 100 * p["success_mean"]), textcoords="offset points",
-                    xytext=(6, 6), fontsize=9, color=colour)
+                    fmt=marker, color=colour, capsize=3, markersize=size, label=name)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, fontsize=8, frameon=False)
     ax.set_xlabel("JerkRMS (rad/s³), lower is smoother")
     ax.set_ylabel("success (%)")
     ax.set_ylim(-5, 105)
