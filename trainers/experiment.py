@@ -214,7 +214,8 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
     eval_cfgs = {key: EvalConfig(checkpoints=(ckpts[run],), baseline=baseline, out=str(root / "eval" / f"{key}.json"), **common, **over)
                  for key, _, baseline, run, over in methods}
     evals = {key: _finished_eval(Path(c.out), c) for key, c in eval_cfgs.items()}
-    todo = [key for key, r in evals.items() if r is None]
+    # DP3 and FGO first: a run stopped during the evaluations already has the main comparison.
+    todo = sorted((key for key, r in evals.items() if r is None), key=lambda k: k not in ("dp3", "fgo"))
     for key, r in zip(todo, _map(_eval_one, [eval_cfgs[k] for k in todo], args.parallel)):
         evals[key] = r
     _phase(f"eval {len(todo)} of {len(methods)} methods", t0, timings)
