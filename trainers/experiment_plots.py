@@ -37,7 +37,7 @@ def plot_tradeoff(points: Sequence[dict[str, Any]], path: str | os.PathLike, tit
     import matplotlib.pyplot as plt
 
     # A legend, not labels beside the points: methods often land on top of each other.
-    others = ["C2", "C4", "C5", "C6", "C7", "C8", "C9", "C1", "C3"]  # never FGO's red or DP3's blue
+    others = ["C2", "C4", "C5", "C6", "C7", "C8", "C9", "C1", "k"]  # never FGO's red or DP3's blue
     fig, ax = plt.subplots(figsize=(6.4, 4.4 + 0.22 * ((len(points) + 1) // 2)))
     n_other = 0
     for p in points:
