@@ -233,3 +233,41 @@ def test_batched_pass_runs_small_batches_without_onednn_and_restores_it():
     out = policy.predict_action(tiny_obs(1), initial_noise=noise).action_pred
     assert (2, False) in seen and torch.backends.mkldnn.enabled
     torch.testing.assert_close(out, _naive_fgo(policy, tiny_obs(1), noise), atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("kernel,stride,padding", [(5, 1, 2), (3, 2, 1), (1, 1, 0), (3, 1, 0)])
+def test_batch_folded_conv_equals_conv1d_in_values_and_gradients(kernel, stride, padding):
+    """One GEMM over the batch gives nn.Conv1d's outputs and gradients (to float rounding)."""
+    from fgo_studio.networks.conditional_unet1d import Conv1d, batch_folded_conv
+
+    torch.manual_seed(0)
+    conv = Conv1d(6, 10, kernel, stride, padding)
+    x = torch.randn(3, 6, 16, requires_grad=True)
+    ref = conv(x)
+    (gx_ref, gw_ref) = torch.autograd.grad(ref.square().sum(), (x, conv.weight))
+    with batch_folded_conv():
+        out = conv(x)
+    (gx, gw) = torch.autograd.grad(out.square().sum(), (x, conv.weight))
+    assert out.shape == ref.shape
+    torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(gx, gx_ref, atol=1e-4, rtol=1e-5)
+    torch.testing.assert_close(gw, gw_ref, atol=1e-4, rtol=1e-5)
+
+
+def test_fgo_batched_pass_folds_its_convolutions_and_keeps_the_values(monkeypatch):
+    """FGO's two-branch pass on the CPU goes through the folded convolution; DP3's batch 1 does not."""
+    import fgo_studio.networks.conditional_unet1d as unet_mod
+
+    calls = []
+    real = unet_mod.folded_conv1d
+    monkeypatch.setattr(unet_mod, "folded_conv1d", lambda x, *a: calls.append(x.shape[0]) or real(x, *a))
+    policy = tiny_policy("fgo", guidance=FrequencyGuidance(branch_mode="batched")).eval()
+    noise = torch.randn(1, 16, 4, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        out = policy.predict_action(tiny_obs(1), initial_noise=noise).action_pred
+        assert calls and set(calls) == {2}
+        n_folded = len(calls)
+        torch.testing.assert_close(out, _naive_fgo(policy, tiny_obs(1), noise), atol=1e-5, rtol=0)
+        assert len(calls) == n_folded  # the naive reference ran unfolded
+        tiny_policy("dp3").eval().predict_action(tiny_obs(1), initial_noise=noise)
+    assert len(calls) == n_folded
