@@ -1,7 +1,5 @@
 """DP3 and FGO policies: training loss, determinism, traces, batched branches, step count, bad input."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch

@@ -3,17 +3,15 @@ its results table checked against ``results.json``, and a stored rollout played 
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 
 import numpy as np
 import pytest
 
 from tests.test_eval_rollouts import make_ckpt
-from tests.test_viewers_studio import ARM_BODY, CHROMIUM, CHROMIUM_ARGS, press, set_input, wait_until
+from tests._browser import chromium_page, needs_chromium, press, set_input, wait_until
+from tests.test_viewers_studio import ARM_BODY
 
-pytestmark = pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="Debian chromium is not installed")
+pytestmark = needs_chromium
 
 
 @pytest.fixture(scope="module")
@@ -33,25 +31,11 @@ def app(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def page(app):
-    from playwright.sync_api import sync_playwright
-
-    profile = tempfile.mkdtemp(prefix="fgo-studio-chromium-")
-    with sync_playwright() as pw:
-        ctx = pw.chromium.launch_persistent_context(
-            profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS, viewport={"width": 1100, "height": 900}
-        )
-        try:
-            pg = ctx.new_page()
-            pg.set_default_timeout(90_000)
-            pg.goto(app.url)
-            pg.wait_for_selector("canvas")
-            pg.get_by_role("tab", name="Evaluate", exact=True).wait_for()
-            wait_until(lambda: len(app.server.get_clients()) == 1, what="the browser to connect")
-            press(pg, "Evaluate", role="tab")
-            yield pg
-        finally:
-            ctx.close()
-            shutil.rmtree(profile, ignore_errors=True)
+    with chromium_page(app.url, (1100, 900), default_timeout_ms=90_000) as pg:
+        pg.get_by_role("tab", name="Evaluate", exact=True).wait_for()
+        wait_until(lambda: len(app.server.get_clients()) == 1, what="the browser to connect")
+        press(pg, "Evaluate", role="tab")
+        yield pg
 
 
 def test_eval_from_the_page_table_matches_results_and_rollout_plays(app, page):

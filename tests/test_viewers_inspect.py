@@ -3,31 +3,17 @@
 from __future__ import annotations
 
 import io
-import os
 import shutil
-import tempfile
 import time
 
 import numpy as np
 import pytest
 
 from _inspect_helpers import INFERENCE_STEPS, train_tiny_pair
+from tests._browser import chromium_page, needs_chromium, wait_until
 from fgo_studio.frequency import dct
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-
-pytestmark = pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="Debian chromium is not installed (scripts/setup.sh)")
-
-
-def wait_until(cond, timeout: float = 30.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+pytestmark = needs_chromium
 
 
 @pytest.fixture(scope="module")
@@ -51,23 +37,10 @@ def app(workspace):
 
 @pytest.fixture()
 def page(app):
-    from playwright.sync_api import sync_playwright
-
-    profile = tempfile.mkdtemp(prefix="fgo-inspect-chromium-")
-    with sync_playwright() as pw:
-        ctx = pw.chromium.launch_persistent_context(profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
-                                                    viewport={"width": 960, "height": 720})
-        try:
-            pg = ctx.new_page()
-            pg.set_default_timeout(120_000)  # software WebGL on a shared 2-core machine is slow
-            pg.goto(app.url)
-            pg.wait_for_selector("canvas", timeout=30_000)
-            pg.get_by_role("tab", name="Inspect", exact=True).wait_for()
-            wait_until(lambda: len(app.server.get_clients()) == 1, what="the browser to connect")
-            yield pg
-        finally:
-            ctx.close()
-            shutil.rmtree(profile, ignore_errors=True)
+    # software WebGL on a shared 2-core machine is slow
+    with chromium_page(app.url, (960, 720), default_timeout_ms=120_000, server=app.server) as pg:
+        pg.get_by_role("tab", name="Inspect", exact=True).wait_for()
+        yield pg
 
 
 def text_field(page, label: str):

@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 
 import numpy as np
 import pytest
 
-from tests.test_viewers_studio import CHROMIUM, CHROMIUM_ARGS, field, press, wait_until  # noqa: F401
+from tests._browser import chromium_page, needs_chromium, press, wait_until
 from viewers.replay_extras import PER_CHUNK, WHOLE, lowpass_preview, path_jerk_rms
 
 
@@ -30,9 +27,6 @@ def test_lowpass_preview_whole_and_per_chunk():
     assert not np.allclose(lowpass_preview(b, 4, WHOLE)[:16], whole[:16])
 
 
-pytestmark_browser = pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="Debian chromium is not installed")
-
-
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     from fgo_studio.data.generate import generate_dataset
@@ -43,10 +37,8 @@ def dataset(tmp_path_factory):
 
 
 @pytest.mark.slow  # generates an episode with point clouds and replays it in software WebGL
-@pytestmark_browser
+@needs_chromium
 def test_replay_clouds_trail_cursor_and_lowpass_in_the_browser(dataset):
-    from playwright.sync_api import sync_playwright
-
     from fgo_studio.data.store import ReplayStore
     from viewers.app import StudioApp
     from viewers.panels import ReplayPanel, SimulationPanel
@@ -55,50 +47,38 @@ def test_replay_clouds_trail_cursor_and_lowpass_in_the_browser(dataset):
         T, P = store.episode_lengths[0], store.read("point_cloud_frontview", 0, 1).shape[1]
     app = StudioApp(task="lift", port=0, verbose=False, workspace=dataset.parent.parent, panels=[SimulationPanel, ReplayPanel],
                     dataset=dataset)  # as `fgo-studio studio --dataset PATH` (typing paths is the studio test's part)
-    profile = tempfile.mkdtemp(prefix="fgo-studio-chromium-")
     try:
         rp = app.panel("Replay")
         x = rp.extras
-        with sync_playwright() as pw:
-            ctx = pw.chromium.launch_persistent_context(profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
-                                                        viewport={"width": 1100, "height": 900})
-            try:
-                page = ctx.new_page()
-                page.set_default_timeout(90_000)
-                page.goto(app.url)
-                page.wait_for_selector("canvas")
-                wait_until(lambda: len(app.server.get_clients()) == 1, what="the browser to connect")
-                press(page, "Replay", role="tab")
-                wait_until(lambda: rp.store is not None and x.actions is not None, timeout=60, what="the dataset to open")
-                assert x.episode_list.options == (f"0 · {T} steps · scripted",)
-                nodes = app.server.scene._handle_from_node_name
-                for cam in ("point_cloud_frontview", "point_cloud_robot0_eye_in_hand"):
-                    assert nodes[f"/replay/clouds/{cam}"].points.shape == (P, 3)  # the stored number of points
-                np.testing.assert_allclose(nodes["/replay/clouds/point_cloud_frontview"].points, x.clouds["point_cloud_frontview"][0], atol=2e-3)  # float16 on the wire
-                raw = np.asarray(nodes["/replay/action_path"].points).copy()
-                # play: frames advance, the trail grows, the plot cursor follows
-                x.speed.value = 0.25  # slow enough that the pause lands before the episode ends
-                press(page, "Play")
-                wait_until(lambda: rp.frame >= 3, timeout=60, what="playback to advance")
-                page.evaluate("document.activeElement && document.activeElement.blur()")  # Space must not click the button
-                page.keyboard.press("Space")  # the play/pause hotkey
-                wait_until(lambda: not rp.playing, timeout=30, what="the space key to pause")
-                k = rp.frame
-                wait_until(lambda: int(np.argmax(x.action_plot.data[7])) == k, timeout=5, what="the cursor at the frame")
-                assert nodes["/replay/eef_trail"].points.shape[0] == k
-                # the low-pass preview, typed into the slider's field
-                cut = page.locator('xpath=//*[normalize-space(text())="Cutoff f"]/ancestor::div[.//input[@inputmode="decimal"]][1]'
-                                   '//input[@inputmode="decimal"]').first  # the slider's number field
-                cut.fill("3", force=True)
-                cut.press("Enter")
-                wait_until(lambda: x.lp_f.value == 3 and x.metrics.get("path_jerk_filtered", 1e9) < x.metrics["path_jerk_raw"],
-                           timeout=30, what="the filtered path")
-                filtered = np.asarray(nodes["/replay/action_path_lowpass"].points)
-                assert nodes["/replay/action_path_lowpass"].visible and np.abs(filtered - raw).max() > 1e-4
-                wait_until(lambda: "→" in x.metrics_md.content, what="the JerkRMS before → after")
-                assert not np.allclose(x.action_plot.data[4], x.action_plot.data[1])  # filtered x beside raw x
-            finally:
-                ctx.close()
+        with chromium_page(app.url, (1100, 900), default_timeout_ms=90_000, server=app.server) as page:
+            press(page, "Replay", role="tab")
+            wait_until(lambda: rp.store is not None and x.actions is not None, timeout=60, what="the dataset to open")
+            assert x.episode_list.options == (f"0 · {T} steps · scripted",)
+            nodes = app.server.scene._handle_from_node_name
+            for cam in ("point_cloud_frontview", "point_cloud_robot0_eye_in_hand"):
+                assert nodes[f"/replay/clouds/{cam}"].points.shape == (P, 3)  # the stored number of points
+            np.testing.assert_allclose(nodes["/replay/clouds/point_cloud_frontview"].points, x.clouds["point_cloud_frontview"][0], atol=2e-3)  # float16 on the wire
+            raw = np.asarray(nodes["/replay/action_path"].points).copy()
+            # play: frames advance, the trail grows, the plot cursor follows
+            x.speed.value = 0.25  # slow enough that the pause lands before the episode ends
+            press(page, "Play")
+            wait_until(lambda: rp.frame >= 3, timeout=60, what="playback to advance")
+            page.evaluate("document.activeElement && document.activeElement.blur()")  # Space must not click the button
+            page.keyboard.press("Space")  # the play/pause hotkey
+            wait_until(lambda: not rp.playing, timeout=30, what="the space key to pause")
+            k = rp.frame
+            wait_until(lambda: int(np.argmax(x.action_plot.data[7])) == k, timeout=5, what="the cursor at the frame")
+            assert nodes["/replay/eef_trail"].points.shape[0] == k
+            # the low-pass preview, typed into the slider's field
+            cut = page.locator('xpath=//*[normalize-space(text())="Cutoff f"]/ancestor::div[.//input[@inputmode="decimal"]][1]'
+                               '//input[@inputmode="decimal"]').first  # the slider's number field
+            cut.fill("3", force=True)
+            cut.press("Enter")
+            wait_until(lambda: x.lp_f.value == 3 and x.metrics.get("path_jerk_filtered", 1e9) < x.metrics["path_jerk_raw"],
+                       timeout=30, what="the filtered path")
+            filtered = np.asarray(nodes["/replay/action_path_lowpass"].points)
+            assert nodes["/replay/action_path_lowpass"].visible and np.abs(filtered - raw).max() > 1e-4
+            wait_until(lambda: "→" in x.metrics_md.content, what="the JerkRMS before → after")
+            assert not np.allclose(x.action_plot.data[4], x.action_plot.data[1])  # filtered x beside raw x
     finally:
         app.close()
-        shutil.rmtree(profile, ignore_errors=True)

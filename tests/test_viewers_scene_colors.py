@@ -10,14 +10,12 @@ from __future__ import annotations
 
 import io
 import os
-import shutil
-import tempfile
 import time
 
 import numpy as np
 import pytest
 
-from tests.test_viewers_studio import CHROMIUM, CHROMIUM_ARGS, wait_until
+from tests._browser import CHROMIUM, chromium_page, wait_until
 
 CUBE_GEOM = "cube_g0_vis"
 TABLE_GEOM = "table_visual"
@@ -79,7 +77,6 @@ def test_cube_is_visible_on_the_table_in_the_browser(env):
     import viser
     from mjviser import ViserMujocoScene
     from PIL import Image
-    from playwright.sync_api import sync_playwright
 
     from viewers.scene_colors import recolor_scene
 
@@ -100,45 +97,33 @@ def test_cube_is_visible_on_the_table_in_the_browser(env):
         with scene._update_lock:
             scene._sync_visibilities()
         scene.update_from_mjdata(data)
-        profile = tempfile.mkdtemp(prefix="fgo-studio-chromium-")
-        with sync_playwright() as pw:
-            ctx = pw.chromium.launch_persistent_context(
-                profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS, viewport={"width": 900, "height": 480}
-            )
-            try:
-                page = ctx.new_page()
-                page.goto(f"http://127.0.0.1:{server.get_port()}")
-                page.wait_for_selector("canvas", timeout=30_000)
-                wait_until(lambda: len(server.get_clients()) == 1, what="the browser to connect")
-                client = next(iter(server.get_clients().values()))
+        with chromium_page(f"http://127.0.0.1:{server.get_port()}", (900, 480), server=server) as page:
+            client = next(iter(server.get_clients().values()))
 
-                def pixels() -> tuple[np.ndarray, np.ndarray]:
-                    page.wait_for_timeout(1500)  # software WebGL: let the new meshes render
-                    box = page.locator("canvas").first.bounding_box()  # page.screenshot: no wait for a "stable" canvas
-                    png = page.screenshot(clip=box, timeout=60_000)
-                    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float64)
-                    (cx, cy), (tx, ty) = project(client, np.stack([cube_pos, table_pt]), (img.shape[1], img.shape[0])).round().astype(int)
-                    patch = lambda x, y: img[y - 2 : y + 3, x - 2 : x + 3].reshape(-1, 3).mean(0)  # noqa: E731
-                    return patch(cx, cy), patch(tx, ty)
+            def pixels() -> tuple[np.ndarray, np.ndarray]:
+                page.wait_for_timeout(1500)  # software WebGL: let the new meshes render
+                box = page.locator("canvas").first.bounding_box()  # page.screenshot: no wait for a "stable" canvas
+                png = page.screenshot(clip=box, timeout=60_000)
+                img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float64)
+                (cx, cy), (tx, ty) = project(client, np.stack([cube_pos, table_pt]), (img.shape[1], img.shape[0])).round().astype(int)
+                patch = lambda x, y: img[y - 2 : y + 3, x - 2 : x + 3].reshape(-1, 3).mean(0)  # noqa: E731
+                return patch(cx, cy), patch(tx, ty)
 
-                wait_until(lambda: client.camera.fov > 0, what="the browser camera")
-                # Software WebGL may need longer than one wait to draw new meshes: take frames until
-                # the scene stops changing (before) or the recolouring shows (after), up to a minute.
-                cube_before, table_before = pixels()
-                for _ in range(20):
-                    again = pixels()
-                    if np.abs(again[0] - cube_before).max() < 3 and np.abs(again[1] - table_before).max() < 3:
-                        break
-                    cube_before, table_before = again
-                assert recolor_scene(scene) >= 2
-                scene.update_from_mjdata(data)
+            wait_until(lambda: client.camera.fov > 0, what="the browser camera")
+            # Software WebGL may need longer than one wait to draw new meshes: take frames until
+            # the scene stops changing (before) or the recolouring shows (after), up to a minute.
+            cube_before, table_before = pixels()
+            for _ in range(20):
+                again = pixels()
+                if np.abs(again[0] - cube_before).max() < 3 and np.abs(again[1] - table_before).max() < 3:
+                    break
+                cube_before, table_before = again
+            assert recolor_scene(scene) >= 2
+            scene.update_from_mjdata(data)
+            cube_after, table_after = pixels()
+            deadline = time.monotonic() + 60
+            while np.abs(cube_after - table_after).max() <= 60 and time.monotonic() < deadline:
                 cube_after, table_after = pixels()
-                deadline = time.monotonic() + 60
-                while np.abs(cube_after - table_after).max() <= 60 and time.monotonic() < deadline:
-                    cube_after, table_after = pixels()
-            finally:
-                ctx.close()
-                shutil.rmtree(profile, ignore_errors=True)
     finally:
         server.stop()
     assert np.abs(cube_before - table_before).max() < 40  # untextured: the cube is as white as the table

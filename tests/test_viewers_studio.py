@@ -8,12 +8,9 @@ counters and the scene node poses that were sent to the browser.
 
 from __future__ import annotations
 
-import io
 import os
-import shutil
 import subprocess
 import sys
-import tempfile
 import time
 import urllib.request
 from pathlib import Path
@@ -21,26 +18,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests._browser import canvas_pixels, chromium_page, needs_chromium, press, set_input, wait_until
 from tests._data_helpers import ATTRS
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-]
 ARM_BODY = "robot0_link7"
 CUBE_BODY = "cube_main"
 
-pytestmark = pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="Debian chromium is not installed (scripts/setup.sh)")
-
-
-def wait_until(cond, timeout: float = 20.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+pytestmark = needs_chromium
 
 
 @pytest.fixture(scope="module")
@@ -54,63 +38,14 @@ def app(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def page(app):
-    from playwright.sync_api import sync_playwright
-
-    profile = tempfile.mkdtemp(prefix="fgo-studio-chromium-")
-    with sync_playwright() as pw:
-        ctx = pw.chromium.launch_persistent_context(
-            profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS, viewport={"width": 960, "height": 640}
-        )
-        try:
-            pg = ctx.new_page()
-            pg.goto(app.url)
-            pg.wait_for_selector("canvas", timeout=30_000)
-            pg.get_by_role("button", name="Reset").wait_for(timeout=30_000)
-            wait_until(lambda: len(app.server.get_clients()) == 1, what="the browser to connect")
-            yield pg
-        finally:
-            ctx.close()
-            shutil.rmtree(profile, ignore_errors=True)
+    with chromium_page(app.url, (960, 640), server=app.server) as pg:
+        pg.get_by_role("button", name="Reset").wait_for(timeout=30_000)
+        yield pg
 
 
 def on_worker(app, fn, *args):
     """Run ``fn(*args)`` on the studio's worker thread (the only thread that touches the env)."""
     return app.worker.submit(fn, *args).result(timeout=30)
-
-
-def canvas_pixels(page) -> np.ndarray:
-    from PIL import Image
-
-    # A page screenshot clipped to the canvas: an element screenshot waits for two equal animation
-    # frames, which software WebGL on a loaded 2-core machine may not deliver within its timeout.
-    box = page.locator("canvas").first.bounding_box(timeout=30_000)
-    png = page.screenshot(clip=box, timeout=60_000, animations="disabled")
-    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float64), png
-
-
-def field(page, label: str):
-    """The input of the viser widget labelled ``label`` (text inputs carry no ``<label for>``)."""
-    by_label = page.get_by_label(label, exact=True)
-    if by_label.count() == 1:
-        return by_label
-    return page.locator(f'xpath=//*[normalize-space(text())="{label}"]/ancestor::div[.//input][1]//input').first
-
-
-def press(page, name: str, role: str = "button") -> None:
-    """Click the visible button (or tab) ``name`` with a real mouse click.
-
-    ``force`` skips Playwright's wait for two identical animation frames: software WebGL on a
-    shared 2-core machine renders a frame in about a second, which makes that wait take many.
-    """
-    page.get_by_role(role, name=name, exact=True).click(force=True)
-
-
-def set_input(page, handle, label: str, text: str, expected) -> None:
-    """Type into the browser field ``label`` and wait for the value to reach the server."""
-    box = field(page, label)
-    box.fill(text, force=True)
-    box.press("Tab")
-    wait_until(lambda: handle.value == expected, what=f"{label!r} to become {expected!r} on the server")
 
 
 # --- server side -----------------------------------------------------------------------------------

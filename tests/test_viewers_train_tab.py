@@ -9,15 +9,13 @@
 
 from __future__ import annotations
 
-import shutil
 import sys
-import tempfile
 
 import pytest
 
-from tests.test_viewers_studio import CHROMIUM, CHROMIUM_ARGS, press, set_input, wait_until
+from tests._browser import chromium_page, needs_chromium, press, set_input, wait_until
 
-pytestmark = pytest.mark.skipif(not __import__("os").path.exists(CHROMIUM), reason="Debian chromium is not installed")
+pytestmark = needs_chromium
 
 
 @pytest.fixture(scope="module")
@@ -34,26 +32,13 @@ def app(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def page(app):
-    from playwright.sync_api import sync_playwright
-
-    profile = tempfile.mkdtemp(prefix="fgo-studio-chromium-")
-    with sync_playwright() as pw:
-        ctx = pw.chromium.launch_persistent_context(
-            profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS, viewport={"width": 1100, "height": 800}
-        )
-        try:
-            pg = ctx.new_page()
-            pg.set_default_timeout(90_000)  # software WebGL on a busy 2-core machine
-            pg.goto(app.url)
-            pg.wait_for_selector("canvas")
-            pg.get_by_role("tab", name="Train", exact=True).wait_for()
-            wait_until(lambda: len(app.server.get_clients()) == 1, what="the browser to connect")
-            press(pg, "Train", role="tab")
-            pg.get_by_role("button", name="Start Quickstart").wait_for(timeout=30_000)
-            yield pg
-        finally:
-            ctx.close()
-            shutil.rmtree(profile, ignore_errors=True)
+    # software WebGL on a busy 2-core machine
+    with chromium_page(app.url, (1100, 800), default_timeout_ms=90_000) as pg:
+        pg.get_by_role("tab", name="Train", exact=True).wait_for()
+        wait_until(lambda: len(app.server.get_clients()) == 1, what="the browser to connect")
+        press(pg, "Train", role="tab")
+        pg.get_by_role("button", name="Start Quickstart").wait_for(timeout=30_000)
+        yield pg
 
 
 def test_a_job_from_the_cli_shows_up(app, page):
