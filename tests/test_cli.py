@@ -31,11 +31,13 @@ def test_unknown_command_is_a_clear_error():
 
 def test_bench_sampling_prints_table_and_json():
     r = _run("bench", "sampling", "--obs", "lowdim", "--calls", "2", "--warmup", "1", "--train-steps", "1",
-             "--train-batch", "4", "--json")
+             "--train-batch", "4", "--reference", "--json")
     assert r.returncode == 0, r.stderr
     data = json.loads(r.stdout.strip().splitlines()[-1])
     assert data["preset"] == "cpu-small" and data["obs"] == "lowdim"
-    assert set(data["latency_ms"]) == {"dp3", "fgo_batched", "fgo_sequential", "fgo_naive"}
+    assert set(data["latency_ms"]) == {"dp3", "fgo_batched", "fgo_sequential", "fgo_naive", "fgo_batched_ref"}
+    assert data["folded_conv_speedup"] == pytest.approx(
+        data["latency_ms"]["fgo_batched_ref"] / data["latency_ms"]["fgo_batched"], rel=1e-3)
     assert all(v > 0 for v in data["latency_ms"].values())
     assert data["fgo_default_mode"] in ("fgo_batched", "fgo_sequential")
     assert data["fgo_over_dp3_sampling"] == pytest.approx(

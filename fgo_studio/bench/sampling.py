@@ -9,6 +9,8 @@ Variants:
     fgo_batched     base+fine as one batch-2B pass, skipping the unneeded branch (10 passes)
     fgo_sequential  base and fine as two batch-B passes, skipping the unneeded branch (18 evals)
     fgo_naive       both branches at every step, two passes (20 evals), as a plain loop would
+    fgo_batched_ref with ``--reference`` only: fgo_batched with PyTorch's per-sample convolution
+                    (``FGOPolicy.FOLDED_CONV`` off), the batched pass before change 5 of docs/cpu.md
 
 ``fgo_over_dp3_sampling`` uses the branch mode FGO picks by default on the device ('auto':
 batched on CUDA; on a CPU, whichever of the two its trials measured faster, with a margin for
@@ -44,6 +46,9 @@ class BenchSamplingConfig:
     """Timed training steps per policy (after one warm-up step)."""
     threads: int = 0
     """torch CPU threads (0 = leave torch's default)."""
+    reference: bool = False
+    """Also time ``fgo_batched_ref``: the batched pass with one GEMM per sample in every
+    convolution (PyTorch's native kernel) instead of one GEMM over the batch."""
     json: bool = False
     """Print one JSON line with all figures as the last line of stdout."""
 
@@ -90,6 +95,11 @@ def run(cfg: BenchSamplingConfig) -> dict:
     fgo_b = build("fgo", "batched")
     fgo_s = build("fgo", "sequential")
     fgo_s.load_state_dict(fgo_b.state_dict())
+    fgo_r = None
+    if cfg.reference:
+        fgo_r = build("fgo", "batched")
+        fgo_r.load_state_dict(fgo_b.state_dict())
+        fgo_r.FOLDED_CONV = False
     g = torch.Generator(device=dev).manual_seed(0)
     obs = {k: torch.rand((1, 2, *s), generator=g, device=dev) * 2 - 1 for k, s in shapes.items()}
 
@@ -114,6 +124,8 @@ def run(cfg: BenchSamplingConfig) -> dict:
         "fgo_sequential": lambda: fgo_s.predict_action(obs, generator=g),
         "fgo_naive": fgo_naive,
     }
+    if fgo_r is not None:
+        variants["fgo_batched_ref"] = lambda: fgo_r.predict_action(obs, generator=g)
     times: dict[str, list[float]] = {k: [] for k in variants}
     for i in range(cfg.warmup + cfg.calls):
         for name, fn in variants.items():
@@ -180,6 +192,8 @@ def run(cfg: BenchSamplingConfig) -> dict:
         "fgo_batched_over_dp3": round(med["fgo_batched"] / med["dp3"], 4),
         "fgo_sequential_over_dp3": round(med["fgo_sequential"] / med["dp3"], 4),
         "fgo_naive_over_dp3": round(med["fgo_naive"] / med["dp3"], 4),
+        **({"fgo_batched_ref_over_dp3": round(med["fgo_batched_ref"] / med["dp3"], 4),
+            "folded_conv_speedup": round(med["fgo_batched_ref"] / med["fgo_batched"], 4)} if fgo_r is not None else {}),
         "frequency_ops_ms": round(ops_ms, 4),
         "frequency_ops_share": round(ops_ms / med[default_mode], 5),
         "train_step_ms": {k: round(v, 3) for k, v in train_ms.items()},
@@ -192,11 +206,11 @@ def format_table(r: dict) -> str:
     lines = [
         f"bench sampling — preset {r['preset']}, device {r['device']}, obs {r['obs']}, "
         f"{r['threads']} threads, U-Net {r['unet_params_m']} M params, median of {r['calls']} calls at batch 1",
-        f"{'variant':<16}{'ms/chunk':>12}{'× DP3':>9}",
+        f"{'variant':<17}{'ms/chunk':>11}{'× DP3':>9}",
     ]
     for k, v in r["latency_ms"].items():
         mark = "  ← FGO default" if k == r["fgo_default_mode"] else ""
-        lines.append(f"{k:<16}{v:>12.2f}{v / r['latency_ms']['dp3']:>9.3f}{mark}")
+        lines.append(f"{k:<17}{v:>11.2f}{v / r['latency_ms']['dp3']:>9.3f}{mark}")
     a = r.get("fgo_auto")
     if a:
         lines.append(f"branch mode 'auto' chose {a['mode']} (median of its trials: batched {a['batched_ms']:.2f} ms, "
