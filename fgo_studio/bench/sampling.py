@@ -19,7 +19,6 @@ batched), and the output names that mode and the trial timings (``fgo_auto``).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import statistics
 import sys
