@@ -274,6 +274,7 @@ def run_eval(cfg: EvalConfig, cancel: Any = None, run_dir: str | os.PathLike | N
     from tqdm.auto import tqdm
 
     from fgo_studio.checkpoint import load_checkpoint
+    from fgo_studio.data.render import dataset_spec
     from fgo_studio.data.sim_env import MODEL_SEED, make_dataset_env
     from trainers.distributed import resolve_device
 
@@ -295,8 +296,11 @@ def run_eval(cfg: EvalConfig, cancel: Any = None, run_dir: str | os.PathLike | N
     # the model (e.g. Lift's cube size) is drawn from the dataset's model seed, as in training data
     model_seed = run_cfg.get("model_seed")
     model_seed = MODEL_SEED if model_seed is None else int(model_seed)
-    env = make_dataset_env(task, obs_mode=obs_mode, model_seed=model_seed)
-    results: dict[str, Any] = {"task": task, "obs_mode": obs_mode, "model_seed": model_seed, "baseline": cfg.baseline, "seeds": seeds,
+    # the clouds as the training data had them (cameras, points, image side, drop_static)
+    spec = dataset_spec(task, run_cfg.get("render") if obs_mode == "pointcloud" else None)
+    env = make_dataset_env(spec, obs_mode=obs_mode, model_seed=model_seed)
+    results: dict[str, Any] = {"task": task, "obs_mode": obs_mode, "model_seed": model_seed,
+                               **({"drop_static": spec.drop_static} if obs_mode == "pointcloud" else {}), "baseline": cfg.baseline, "seeds": seeds,
                                "sampling_overrides": over,
                                "episodes": cfg.episodes, "device": str(device), "time": time.time(), "checkpoints": []}
     try:

@@ -41,6 +41,9 @@ class SmoothnessArgs:
     task: Literal["lift", "can", "stack", "square"] = "lift"
     """Simulation task; can and square need precision, lift does not."""
     obs: Literal["lowdim", "pointcloud"] = "lowdim"
+    drop_static: bool = False
+    """With --obs pointcloud: clouds without the geoms welded to the world (table, bins, the
+    robot's mount), so their points fall on the arm and the objects (``TaskSpec.drop_static``)."""
     episodes: int = 50
     """Evaluation episodes (seeds seed .. seed+episodes-1, the same for every method)."""
     demos: int = 20
@@ -87,6 +90,8 @@ class SmoothnessArgs:
             raise ConfigError(f"every --lowpass cut-off must be an integer >= 1, got {self.lowpass}")
         if len(set(self.seeds)) != len(self.seeds):
             raise ConfigError(f"--seeds must not repeat a seed, got {self.seeds}")
+        if self.drop_static and self.obs != "pointcloud":
+            raise ConfigError(f"--drop-static changes point clouds; it needs --obs pointcloud, got --obs {self.obs}")
 
 
 def _phase(name: str, t0: float, timings: dict[str, float]) -> None:
@@ -192,8 +197,10 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
     timings: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    data = root / "data" / f"{args.task}_{args.noise}_{args.obs}.zarr"
-    gen = generate_dataset(args.task, args.demos, noise=args.noise, seed=args.seed, out=data, obs_mode=args.obs, progress=True)
+    moving = args.obs == "pointcloud" and args.drop_static
+    data = root / "data" / f"{args.task}_{args.noise}_{args.obs}{'_moving' if moving else ''}.zarr"
+    gen = generate_dataset(args.task, args.demos, noise=args.noise, seed=args.seed, out=data, obs_mode=args.obs, progress=True,
+                           drop_static=moving or None)
     _phase("generate", t0, timings)
 
     t0 = time.perf_counter()

@@ -284,7 +284,8 @@ class Trainer:
         cfg, store = self.cfg, self.store
         write_json_atomic(self.run.config, {
             "train": cfg.to_dict(), "policy": self.pcfg.to_dict(), "task": store.attrs.get("task"),
-            "model_seed": store.attrs.get("model_seed"), "obs_keys": self.keys, "world_size": self.info.world_size,
+            "model_seed": store.attrs.get("model_seed"), "render": store.attrs.get("render"),
+            "obs_keys": self.keys, "world_size": self.info.world_size,
             "dataset": {"path": os.path.abspath(cfg.dataset), "n_episodes": store.n_episodes,
                         "train_episodes": self.train_eps, "val_episodes": self.val_eps, "n_windows": len(self.ds)},
         })
@@ -349,13 +350,14 @@ class Trainer:
 
     def evaluate(self) -> dict[str, Any]:
         """Roll out the averaged policy in the simulator, log an 'eval' event (rank 0), return the aggregate."""
+        from fgo_studio.data.render import dataset_spec
         from fgo_studio.data.sim_env import MODEL_SEED, make_dataset_env
         from trainers.evaluate import aggregate, evaluate_policy
 
         if self._env is None:
             task = self.store.attrs.get("task", "lift")
             ms = self.store.attrs.get("model_seed", MODEL_SEED)
-            self._env = make_dataset_env("lift" if task == "synthetic" else task,
+            self._env = make_dataset_env(dataset_spec("lift" if task == "synthetic" else task, self.store.attrs.get("render")),
                                          obs_mode="pointcloud" if any(is_point_cloud_key(k) for k in self.keys) else "lowdim",
                                          model_seed=int(MODEL_SEED if ms is None else ms))
         net = self.averaged

@@ -36,6 +36,9 @@ class GenerateConfig:
     """Points per camera with --obs pointcloud (0 = the task's default)."""
     camera_size: int = 0
     """Depth image side in pixels with --obs pointcloud (0 = the task's default)."""
+    drop_static: bool = False
+    """With --obs pointcloud: leave geoms welded to the world (table, bins, the robot's mount) out
+    of the clouds, so the points fall on the arm and the objects."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -66,6 +69,10 @@ class RenderConfig:
     """'pointcloud' renders agent_pos and point_cloud_<camera>; 'lowdim' agent_pos and object_state."""
     force: bool = False
     """Render again keys that are already complete with the same shape."""
+    drop_static: bool | None = None
+    """Leave geoms welded to the world (table, bins, the robot's mount) out of the clouds (True) or
+    keep them (False); clouds recorded with the other setting are rendered again. Default: as the
+    dataset's clouds were rendered (off for a dataset without clouds)."""
     progress: bool = True
 
 
@@ -163,7 +170,7 @@ def generate_main(argv: list[str], prog: str) -> int:
     from fgo_studio.data.generate import generate_dataset
 
     r = generate_dataset(cfg.task, cfg.episodes, cfg.noise, cfg.seed, cfg.out, cfg.obs, progress=cfg.progress,
-                         n_points=cfg.points or None, camera_size=cfg.camera_size or None)
+                         n_points=cfg.points or None, camera_size=cfg.camera_size or None, drop_static=cfg.drop_static)
     print(f"{r['path']}: {r['n_episodes']} episodes ({r['new_episodes']} new, {r['failed_attempts']} failed expert attempts not saved)")
     return 0
 
@@ -173,7 +180,7 @@ def render_main(argv: list[str], prog: str) -> int:
     from fgo_studio.data.render import render_dataset
 
     done = render_dataset(cfg.path, cfg.cameras or None, cfg.points or None, cfg.camera_size or None, cfg.obs,
-                          force=cfg.force, progress=cfg.progress)
+                          force=cfg.force, progress=cfg.progress, drop_static=cfg.drop_static)
     print(f"{cfg.path}: rendered " + (", ".join(f"{k} ({n} episodes)" for k, n in done.items() if n) or "nothing new (all keys complete)"))
     return 0
 

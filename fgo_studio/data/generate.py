@@ -52,6 +52,7 @@ def generate_dataset(
     cameras: tuple[str, ...] | None = None,
     n_points: int | None = None,
     camera_size: int | None = None,
+    drop_static: bool | None = None,
 ) -> dict[str, Any]:
     """Record ``episodes`` successful expert episodes into the store at ``out`` (resumes).
 
@@ -65,7 +66,7 @@ def generate_dataset(
             keeps the low-dim keys too; ``"lowdim"`` keeps ``agent_pos`` and ``object_state``; ``"none"`` stores only
             ``sim_state``, actions, ``joint_pos`` and ``timestamp`` (render later).
         progress: show a tqdm bar over episodes.
-        cameras, n_points, camera_size: override the task's point-cloud settings
+        cameras, n_points, camera_size, drop_static: override the task's point-cloud settings
             (``obs_mode="pointcloud"`` only; recorded in the ``render`` attribute).
 
     Returns ``{"path", "n_episodes", "new_episodes", "failed_attempts"}``.
@@ -81,10 +82,10 @@ def generate_dataset(
         raise ConfigError(f"episodes must be >= 1, got {episodes=}")
     if obs_mode not in ("pointcloud", "lowdim", "none"):
         raise ConfigError(f"obs_mode must be 'pointcloud', 'lowdim' or 'none', got {obs_mode!r}")
-    from fgo_studio.data.render import render_spec
+    from fgo_studio.data.render import render_attrs, render_spec
 
     get_task(task)  # ConfigError listing the tasks
-    spec = render_spec(task, cameras, n_points, camera_size)
+    spec = render_spec(task, cameras, n_points, camera_size, drop_static)
     expert = make_expert(task)
     noise_model, noise_attrs = _noise(noise)
     settings = {"seed": int(seed), "obs_mode": obs_mode, "expert": type(expert).__name__}
@@ -95,6 +96,9 @@ def generate_dataset(
         found = {"task": a.get("task"), "noise": a.get("noise", {}).get("kind"),
                  **{k: a.get("generation", {}).get(k) for k in settings}}
         want = {"task": task, "noise": noise, **settings}
+        if obs_mode == "pointcloud" and a.get("render"):
+            found["drop_static"] = bool(a["render"].get("drop_static", False))
+            want["drop_static"] = spec.drop_static
         if found != want:
             store.close()
             raise DatasetError(f"{out!r} was generated with {found}; cannot resume it with {want}; choose another --out")
@@ -104,8 +108,7 @@ def generate_dataset(
             "source": "scripted", "noise": noise_attrs, "model_seed": MODEL_SEED,
             "episode_length": spec.episode_length,
             "generation": {**settings, "episode_seeds": [], "failed_attempts": 0},
-            **({"render": {"obs_mode": "pointcloud", "cameras": list(spec.cameras), "n_points": spec.n_points,
-                           "camera_size": spec.camera_size}} if obs_mode == "pointcloud" else {}),
+            **({"render": render_attrs(spec)} if obs_mode == "pointcloud" else {}),
         })
     with store:
         gen = dict(store.attrs["generation"])

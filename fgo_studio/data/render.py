@@ -21,8 +21,10 @@ from fgo_studio.data.store import ReplayStore
 RenderMode = Literal["pointcloud", "lowdim"]
 
 
-def render_spec(task: str, cameras: Sequence[str] | None = None, n_points: int | None = None, camera_size: int | None = None):
-    """The task's :class:`~fgo_studio.sim.tasks.TaskSpec` with cameras, point count or image side overridden."""
+def render_spec(task: str, cameras: Sequence[str] | None = None, n_points: int | None = None, camera_size: int | None = None,
+                drop_static: bool | None = None):
+    """The task's :class:`~fgo_studio.sim.tasks.TaskSpec` with cameras, point count, image side or
+    ``drop_static`` overridden (None keeps the task's)."""
     from fgo_studio.errors import ConfigError
     from fgo_studio.sim.tasks import get_task
 
@@ -37,10 +39,29 @@ def render_spec(task: str, cameras: Sequence[str] | None = None, n_points: int |
         changes["n_points"] = int(n_points)
     if camera_size:
         changes["camera_size"] = int(camera_size)
+    if drop_static is not None:
+        changes["drop_static"] = bool(drop_static)
     try:
         return dataclasses.replace(spec, **changes) if changes else spec
     except ConfigError as e:
         raise DatasetError(f"bad render settings: {e}") from e
+
+
+def render_attrs(spec, obs_mode: str = "pointcloud") -> dict:
+    """The ``render`` attributes a dataset records for clouds rendered with ``spec``."""
+    return {"obs_mode": obs_mode, "cameras": list(spec.cameras), "n_points": spec.n_points,
+            "camera_size": spec.camera_size, "drop_static": bool(spec.drop_static)}
+
+
+def dataset_spec(task: str, render: dict | None):
+    """The :class:`~fgo_studio.sim.tasks.TaskSpec` that renders observations like a dataset's
+    ``render`` attributes say (a run folder's ``config.json`` keeps a copy): the same cameras,
+    points, image side and ``drop_static``. A missing ``drop_static`` means False (datasets
+    rendered before the option existed); no ``render`` at all gives the task's own spec."""
+    if not render:
+        return render_spec(task)
+    return render_spec(task, render.get("cameras") or None, render.get("n_points") or None,
+                       render.get("camera_size") or None, bool(render.get("drop_static", False)))
 
 
 def observe_states(env, states: np.ndarray, on_step: Callable[[], None] | None = None) -> dict[str, np.ndarray]:
@@ -69,6 +90,7 @@ def render_dataset(
     obs_mode: RenderMode = "pointcloud",
     force: bool = False,
     progress: bool = True,
+    drop_static: bool | None = None,
 ) -> dict[str, int]:
     """Render the observation keys of every episode of the dataset at ``path`` from ``sim_state``.
 
@@ -81,6 +103,9 @@ def render_dataset(
             ``agent_pos`` and ``object_state``.
         force: render again even where a key is complete with the same shape.
         progress: show a tqdm bar over steps.
+        drop_static: leave geoms welded to the world out of the clouds (default: as the dataset's
+            ``render`` attributes say, else the task's).
+            Clouds recorded with the other ``drop_static`` are rendered again, as with ``force``.
 
     Returns ``{key: episodes rendered in this call}``.
     """
@@ -93,7 +118,12 @@ def render_dataset(
     if SIM_STATE_KEY not in probe.keys():
         raise DatasetError(NO_SIM_STATE.format(what="'dataset render'", path=repr(path)))
     with ReplayStore.open(path, mode="a") as store:
-        spec = render_spec(store.attrs["task"], cameras, n_points, camera_size)
+        before = store.attrs.get("render")
+        if drop_static is None and before:
+            drop_static = bool(before.get("drop_static", False))
+        spec = render_spec(store.attrs["task"], cameras, n_points, camera_size, drop_static)
+        if obs_mode == "pointcloud" and before and bool(before.get("drop_static", False)) != spec.drop_static:
+            force = True  # same shapes, other clouds: every episode is rendered again
         if store.n_episodes == 0:
             return {}
         try:
@@ -107,8 +137,7 @@ def render_dataset(
                 if force:
                     store.begin_derived_key(key, shape, np.float32, restart=True)
                 start[key] = store.begin_derived_key(key, shape, np.float32)
-            store.update_attrs(render={"obs_mode": obs_mode, "cameras": list(spec.cameras), "n_points": spec.n_points,
-                                       "camera_size": spec.camera_size})
+            store.update_attrs(render=render_attrs(spec, obs_mode))
             first = min(start.values())
             lengths = store.episode_lengths
             models = store.attrs.get("episode_models", {})  # imported demos with their own model_file

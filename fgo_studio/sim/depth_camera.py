@@ -10,6 +10,7 @@ The simulator's model is not modified, so viewers still show reflections.
 from __future__ import annotations
 
 import atexit
+import copy
 
 import numpy as np
 
@@ -18,6 +19,18 @@ from fgo_studio.sim.pointcloud import check_depth, crop_to_box, depth_to_world, 
 
 VISUAL_GEOM_GROUP = 1
 """robosuite's geom group of visual meshes (0 = collision, 2 = eef target markers)."""
+HIDDEN_GEOM_GROUP = 5
+"""Group the depth renderer's own model copy moves static geoms to (``drop_static``); never drawn."""
+
+
+def moving_only_model(model):
+    """A copy of the ``mujoco.MjModel`` whose visual geoms welded to the world are out of the
+    visual group, so a renderer built on it draws only what moves (same sizes: it renders the
+    original model's ``MjData``). Returns ``(copy, number of geoms hidden)``."""
+    m = copy.deepcopy(model)
+    static = (m.body_weldid[m.geom_bodyid] == 0) & (m.geom_group == VISUAL_GEOM_GROUP)
+    m.geom_group[static] = HIDDEN_GEOM_GROUP
+    return m, int(static.sum())
 
 
 class DepthCameras:
@@ -27,9 +40,11 @@ class DepthCameras:
         sim: robosuite ``MjSim`` (``env.sim``).
         cameras: camera names in the model.
         sizes: square image side [pixels] per camera (one ``mujoco.Renderer`` per distinct size).
+        drop_static: draw only geoms that are not welded to the world (``TaskSpec.drop_static``);
+            the renderers then use their own copy of the model, the simulator's stays as it is.
     """
 
-    def __init__(self, sim, cameras: tuple[str, ...], sizes: tuple[int, ...]) -> None:
+    def __init__(self, sim, cameras: tuple[str, ...], sizes: tuple[int, ...], drop_static: bool = False) -> None:
         import mujoco
 
         self.sim = sim
@@ -42,6 +57,10 @@ class DepthCameras:
             if c not in names:
                 raise ObservationError(f"camera {c!r} not found; available: {names}")
         model = sim.model._model
+        self.drop_static = bool(drop_static)
+        self.hidden_geoms = 0
+        if self.drop_static:
+            model, self.hidden_geoms = moving_only_model(model)
         self._renderers = {}
         for size in sorted(set(self.sizes.values())):
             r = mujoco.Renderer(model, size, size)

@@ -63,7 +63,8 @@ class ObservationPipeline:
             from fgo_studio.sim.gl import ensure_headless_gl
 
             ensure_headless_gl()
-            self.cameras = DepthCameras(self.env.sim, self.spec.cameras, tuple(self.spec.size_of(c) for c in self.spec.cameras))
+            self.cameras = DepthCameras(self.env.sim, self.spec.cameras, tuple(self.spec.size_of(c) for c in self.spec.cameras),
+                                        drop_static=self.spec.drop_static)
 
     # --- low-dimensional parts -------------------------------------------------------------
     def eef_pose(self) -> tuple[np.ndarray, np.ndarray]:

@@ -40,6 +40,12 @@ class TaskSpec:
     ``DEFAULT_CAMERA_SIZE``. The far front view needs 192 px to put more than 512 pixels inside
     Lift's crop box (about 750; 128 px gives about 340); the close eye-in-hand view has plenty at
     96 px (about 2000)."""
+    drop_static: bool = False
+    """Leave out of the depth cameras every visual geom welded to the world (table, bins, pegs,
+    the robot's mount), so the crop and farthest-point sampling spend the ``n_points`` on what
+    moves: the arm, the gripper and the objects. On Can the front cloud otherwise puts about 16 of
+    its 1024 points on the can and most of the rest on the bins. Recorded in a dataset's
+    ``render`` attributes; off by default (the clouds every earlier dataset has)."""
     episode_length: int = 200
     """Maximum control steps of an episode (20 Hz, so 200 steps = 10 s)."""
     control_freq: float = 20.0
