@@ -58,7 +58,11 @@ def test_studio_command_terminal_log_and_jobs(tmp_path):
         jm.submit("command", {"argv": [sys.executable, "-c", "pass"]}, name="from-cli")
         wait_line(q, seen, "job from-cli (command) finished", 60)
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=60) == 0
+        try:
+            assert proc.wait(timeout=60) == 0
+        except subprocess.TimeoutExpired:
+            tail = (ws / "studio.log").read_text()[-4000:] if (ws / "studio.log").exists() else "(no studio.log)"
+            raise AssertionError(f"the studio did not exit 60 s after Ctrl-C; terminal {seen}; studio.log ends:\n{tail}") from None
         time.sleep(0.2)
         while not q.empty():
             seen.append(q.get())
@@ -72,3 +76,19 @@ def test_studio_command_terminal_log_and_jobs(tmp_path):
     assert (ws / "data").is_dir() and (ws / "runs" / "from-cli" / "job.json").exists()
     log = (ws / "studio.log").read_text()
     assert "No private macro file found" in log and "DEBUG viewers.studio.robosuite" in log
+
+
+def test_exit_watchdog_ends_a_hung_shutdown_with_its_stacks_in_the_log(tmp_path):
+    """A shutdown that hangs (here: a non-daemon thread that never ends) still exits, with 0, and
+    the log says where every thread was."""
+    log = tmp_path / "studio.log"
+    code = ("import threading, time\nfrom pathlib import Path\nfrom viewers.studio import exit_watchdog\n"
+            "def stuck_in_close():\n    time.sleep(120)\n"
+            "threading.Thread(target=stuck_in_close, name='stuck').start()\n"
+            f"exit_watchdog('fgo-studio studio', Path({str(log)!r}), 1.0)\n")
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and time.monotonic() - t0 < 30, (r.returncode, r.stderr)
+    assert "shutdown took over 1 s; exiting" in r.stdout
+    text = log.read_text()
+    assert "thread stacks" in text and "stuck_in_close" in text

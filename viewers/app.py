@@ -190,16 +190,21 @@ class StudioApp:
         for name in ("worker", "compute"):
             w = getattr(self, name, None)
             if w is not None:
+                log.debug("studio close: %s worker", name)
                 w.close()
         for p in reversed(self.panels):
+            log.debug("studio close: panel %s", p.title)
             try:
                 p.close()
             except Exception:  # noqa: BLE001 - one panel's failure must not keep the rest open
                 log.exception("studio: closing panel %s failed", p.title)
         try:
+            log.debug("studio close: viser server")
             self.server.stop()
         finally:
+            log.debug("studio close: env")
             self.env.close()
+            log.debug("studio close: done")
 
     def __enter__(self) -> "StudioApp":
         return self

@@ -135,6 +135,37 @@ class StudioConfig:
             raise ConfigError(f"port must be in [0, 65535], got {self.port=}")
 
 
+SHUTDOWN_TIMEOUT_S = float(os.environ.get("FGO_STUDIO_SHUTDOWN_TIMEOUT_S", "20"))
+"""Seconds Ctrl-C may take to close the studio (workers, panels, viser, the env) and leave the
+process; after that the thread stacks go to ``studio.log`` and the process exits with 0.
+Nothing is lost that way: jobs run in their own processes and every store commits atomically."""
+
+
+def exit_watchdog(prog: str, log_path: Path, timeout: float = SHUTDOWN_TIMEOUT_S) -> threading.Thread:
+    """Start a daemon thread that ends the process if it is still alive ``timeout`` s from now.
+
+    It writes every thread's stack to ``log_path`` first (``faulthandler``), so a shutdown that hung
+    says where. A process that exits in time takes the daemon thread with it.
+    """
+    import faulthandler
+    import time
+
+    def run() -> None:
+        time.sleep(timeout)
+        try:
+            with open(log_path, "a") as f:
+                f.write(f"\n{prog}: shutdown still running after {timeout:.0f} s; thread stacks:\n")
+                f.flush()
+                faulthandler.dump_traceback(file=f, all_threads=True)
+            print(f"{prog}: shutdown took over {timeout:.0f} s; exiting (thread stacks in {log_path})", flush=True)
+        finally:
+            os._exit(0)
+
+    t = threading.Thread(target=run, name="studio-exit-watchdog", daemon=True)
+    t.start()
+    return t
+
+
 def main(argv: list[str], prog: str = "fgo-studio studio") -> int:
     """Parse ``argv``, start the studio, print its URL and serve until Ctrl-C."""
     import tyro
@@ -163,6 +194,7 @@ def main(argv: list[str], prog: str = "fgo-studio studio") -> int:
         print(f"\n{prog}: stopping (background jobs keep running)", flush=True)
     finally:
         stop.set()
+        exit_watchdog(prog, workspace / "studio.log")  # covers app.close() and the interpreter's exit
         with quiet_stdout(not cfg.verbose):
             app.close()
     return 0

@@ -285,7 +285,6 @@ class EvaluatePanel(PlayingPanel):
             from fgo_studio.errors import ConfigError
 
             raise ConfigError(f"rollout {label!r} has states of shape {arrays['states'].shape[1:]}; the env needs {expected}")
-        self.rollout = arrays
         path = arrays["eef_pos"].astype(np.float32)
         scene = self.server.scene
         self._nodes["path"] = scene.add_line_segments("/evaluate/executed", np.stack([path[:-1], path[1:]], axis=1),
@@ -299,6 +298,7 @@ class EvaluatePanel(PlayingPanel):
             self.play_button.disabled = False
         self.rollout_text.content = (f"**{md_escape(label)}** · {len(arrays['actions'])} steps · "
                                      f"{len(arrays['chunks'])} planned chunks · JerkRMS {ep.get('jerk_rms', float('nan')):.2f}")
+        self.rollout = arrays  # last: other threads that see a rollout also see its scene nodes
         self.show_frame(0)
 
     def chunk_at(self, k: int) -> int:
