@@ -46,8 +46,10 @@ def wait_line(q: "queue.Queue[str]", seen: list[str], needle: str, timeout: floa
 def test_studio_command_terminal_log_and_jobs(tmp_path):
     ws = tmp_path / "ws"
     env = {**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+    # Started with SIGINT ignored, as a script's `cmd &` starts it: Ctrl-C must still stop it.
     proc = subprocess.Popen([sys.executable, "-m", "fgo_studio.cli", "studio", "--port", "0", "--workspace", str(ws)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=tmp_path)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=tmp_path,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     seen: list[str] = []
     try:
         q = read_lines(proc)

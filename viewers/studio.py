@@ -8,7 +8,7 @@
 The terminal shows the URL, the workspace and job progress (a line when a job of the workspace
 starts or ends) and real warnings. robosuite's own start-up chatter (the private macro file, the
 controller components a Panda lacks, optional packages) goes to ``WORKSPACE/studio.log`` at
-debug level instead, unless ``--verbose``. It serves until Ctrl-C; jobs keep running after it.
+debug level instead, unless ``--verbose``. It serves until Ctrl-C or SIGTERM; jobs keep running after it.
 """
 
 from __future__ import annotations
@@ -166,6 +166,23 @@ def exit_watchdog(prog: str, log_path: Path, timeout: float = SHUTDOWN_TIMEOUT_S
     return t
 
 
+def install_stop_signals() -> None:
+    """Ctrl-C (SIGINT) and SIGTERM both stop the studio the same way (``KeyboardInterrupt``).
+
+    Set explicitly because a process started in the background by a non-interactive shell
+    (``cmd &`` in a script) inherits SIGINT as *ignored*, and Python then installs no
+    KeyboardInterrupt handler: such a studio never stopped on SIGINT (seen in CI). Call from the
+    main thread.
+    """
+    import signal
+
+    def interrupt(signum, frame) -> None:
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, interrupt)
+
+
 def main(argv: list[str], prog: str = "fgo-studio studio") -> int:
     """Parse ``argv``, start the studio, print its URL and serve until Ctrl-C."""
     import tyro
@@ -184,6 +201,7 @@ def main(argv: list[str], prog: str = "fgo-studio studio") -> int:
         app = StudioApp(task=cfg.task, host=cfg.host, port=cfg.port, dataset=cfg.dataset, verbose=cfg.verbose,
                         workspace=workspace)
     stop = threading.Event()
+    install_stop_signals()
     try:
         where = " (all interfaces)" if cfg.host in ("0.0.0.0", "::", "") else ""
         print(f"{prog}: FGO Studio is running at {app.url}{where}. Press Ctrl-C to stop.", flush=True)
