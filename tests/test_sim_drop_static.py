@@ -110,6 +110,7 @@ def test_eval_renders_clouds_as_the_runs_dataset_did(moving_lift, tmp_path):
     save_checkpoint(run / "checkpoints" / "latest.pt", pol, extra={"step": 1})
     render = ReplayStore.open(moving_lift).attrs["render"]
     (run / "config.json").write_text(json.dumps({"task": "lift", "model_seed": 0, "render": render}))
-    res = run_eval(EvalConfig(checkpoints=(str(run / "checkpoints" / "latest.pt"),), episodes=1, max_steps=2, threads=1),
+    res = run_eval(EvalConfig(checkpoints=(str(run / "checkpoints" / "latest.pt"),), episodes=1, max_steps=2, threads=1,
+                              out=str(tmp_path / "results.json")),
                    progress=False)
     assert res["obs_mode"] == "pointcloud" and res["drop_static"] is True
