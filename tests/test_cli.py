@@ -35,9 +35,11 @@ def test_bench_sampling_prints_table_and_json():
     assert r.returncode == 0, r.stderr
     data = json.loads(r.stdout.strip().splitlines()[-1])
     assert data["preset"] == "cpu-small" and data["obs"] == "lowdim"
-    assert set(data["latency_ms"]) == {"dp3", "fgo_batched", "fgo_sequential", "fgo_naive", "fgo_batched_ref"}
+    assert set(data["latency_ms"]) == {"dp3", "fgo_batched", "fgo_sequential", "fgo_naive", "dp3_ref", "fgo_batched_ref"}
     assert data["folded_conv_speedup"] == pytest.approx(
         data["latency_ms"]["fgo_batched_ref"] / data["latency_ms"]["fgo_batched"], rel=1e-3)
+    assert data["ref_fgo_over_dp3"] == pytest.approx(
+        data["latency_ms"]["fgo_batched_ref"] / data["latency_ms"]["dp3_ref"], rel=1e-3)
     assert all(v > 0 for v in data["latency_ms"].values())
     assert data["fgo_default_mode"] in ("fgo_batched", "fgo_sequential")
     assert data["fgo_over_dp3_sampling"] == pytest.approx(

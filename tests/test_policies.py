@@ -233,11 +233,15 @@ def test_batched_pass_runs_small_batches_without_onednn_and_restores_it():
     torch.testing.assert_close(out, _naive_fgo(policy, tiny_obs(1), noise), atol=1e-5, rtol=0)
 
 
+@pytest.mark.parametrize("layout", ["rows", "cols"])
 @pytest.mark.parametrize("kernel,stride,padding", [(5, 1, 2), (3, 2, 1), (1, 1, 0), (3, 1, 0)])
-def test_batch_folded_conv_equals_conv1d_in_values_and_gradients(kernel, stride, padding):
-    """One GEMM over the batch gives nn.Conv1d's outputs and gradients (to float rounding)."""
+def test_batch_folded_conv_equals_conv1d_in_values_and_gradients(kernel, stride, padding, layout, monkeypatch):
+    """One GEMM over the batch gives nn.Conv1d's outputs and gradients (to float rounding), with
+    the output positions as the GEMM's rows (small weights) or as its columns (large weights)."""
+    import fgo_studio.networks.conditional_unet1d as unet_mod
     from fgo_studio.networks.conditional_unet1d import Conv1d, batch_folded_conv
 
+    monkeypatch.setattr(unet_mod, "ROWS_MAX_WEIGHT_BYTES", 10**9 if layout == "rows" else 0)
     torch.manual_seed(0)
     conv = Conv1d(6, 10, kernel, stride, padding)
     x = torch.randn(3, 6, 16, requires_grad=True)
@@ -252,8 +256,10 @@ def test_batch_folded_conv_equals_conv1d_in_values_and_gradients(kernel, stride,
     torch.testing.assert_close(gw, gw_ref, atol=1e-4, rtol=1e-5)
 
 
-def test_fgo_batched_pass_folds_its_convolutions_and_keeps_the_values(monkeypatch):
-    """FGO's two-branch pass on the CPU goes through the folded convolution; DP3's batch 1 does not."""
+def test_sampling_folds_the_convolutions_of_both_policies_and_keeps_the_values(monkeypatch):
+    """On the CPU, DP3's and FGO's sampling passes go through the folded convolution (FGO's
+    two-branch pass at batch 2, single branches and DP3 at batch 1) and give the unfolded
+    values; training and FOLDED_CONV = False keep PyTorch's kernels."""
     import fgo_studio.networks.conditional_unet1d as unet_mod
 
     calls = []
@@ -263,9 +269,16 @@ def test_fgo_batched_pass_folds_its_convolutions_and_keeps_the_values(monkeypatc
     noise = torch.randn(1, 16, 4, generator=torch.Generator().manual_seed(3))
     with torch.no_grad():
         out = policy.predict_action(tiny_obs(1), initial_noise=noise).action_pred
-        assert calls and set(calls) == {2}
+        assert set(calls) == {1, 2}
         n_folded = len(calls)
         torch.testing.assert_close(out, _naive_fgo(policy, tiny_obs(1), noise), atol=1e-5, rtol=0)
         assert len(calls) == n_folded  # the naive reference ran unfolded
-        tiny_policy("dp3").eval().predict_action(tiny_obs(1), initial_noise=noise)
+        dp3 = tiny_policy("dp3").eval()
+        out = dp3.predict_action(tiny_obs(1), initial_noise=noise).action_pred
+        assert len(calls) > n_folded and set(calls[n_folded:]) == {1}
+        n_folded = len(calls)
+        dp3.FOLDED_CONV = False
+        torch.testing.assert_close(out, dp3.predict_action(tiny_obs(1), initial_noise=noise).action_pred, atol=1e-5, rtol=0)
+    assert len(calls) == n_folded
+    policy.train().compute_loss(tiny_batch(4)).backward()
     assert len(calls) == n_folded

@@ -9,8 +9,9 @@ Variants:
     fgo_batched     base+fine as one batch-2B pass, skipping the unneeded branch (10 passes)
     fgo_sequential  base and fine as two batch-B passes, skipping the unneeded branch (18 evals)
     fgo_naive       both branches at every step, two passes (20 evals), as a plain loop would
-    fgo_batched_ref with ``--reference`` only: fgo_batched with PyTorch's per-sample convolution
-                    (``FGOPolicy.FOLDED_CONV`` off), the batched pass before change 5 of docs/cpu.md
+    dp3_ref,        with ``--reference`` only: DP3 and fgo_batched with PyTorch's own convolution
+    fgo_batched_ref kernels (``DiffusionPolicy.FOLDED_CONV`` off), as sampling ran before
+                    changes 5 and 6 of docs/cpu.md
 
 ``fgo_over_dp3_sampling`` uses the branch mode FGO picks by default on the device ('auto':
 batched on CUDA; on a CPU, whichever of the two its trials measured faster, with a margin for
@@ -65,6 +66,7 @@ def run(cfg: BenchSamplingConfig) -> dict:
     from fgo_studio.config import FrequencyGuidance, make_policy_config
     from fgo_studio.errors import ConfigError
     from fgo_studio.frequency import low_pass
+    from fgo_studio.networks.conditional_unet1d import batch_folded_conv
     from fgo_studio.policies import make_policy
     from fgo_studio.schedules import guidance_schedule
 
@@ -94,11 +96,13 @@ def run(cfg: BenchSamplingConfig) -> dict:
     fgo_b = build("fgo", "batched")
     fgo_s = build("fgo", "sequential")
     fgo_s.load_state_dict(fgo_b.state_dict())
-    fgo_r = None
+    fgo_r = dp3_r = None
     if cfg.reference:
         fgo_r = build("fgo", "batched")
         fgo_r.load_state_dict(fgo_b.state_dict())
         fgo_r.FOLDED_CONV = False
+        dp3_r = build("dp3")
+        dp3_r.FOLDED_CONV = False
     g = torch.Generator(device=dev).manual_seed(0)
     obs = {k: torch.rand((1, 2, *s), generator=g, device=dev) * 2 - 1 for k, s in shapes.items()}
 
@@ -106,6 +110,13 @@ def run(cfg: BenchSamplingConfig) -> dict:
     def fgo_naive() -> torch.Tensor:
         """Algorithm 2 as a plain two-pass loop (both branches at every step)."""
         p = fgo_s
+        return _naive_loop(p)
+
+    def _naive_loop(p) -> torch.Tensor:
+        with batch_folded_conv(p._folds(1)):  # the same convolution kernels as predict_action
+            return _naive_steps(p)
+
+    def _naive_steps(p) -> torch.Tensor:
         sched = p._sample_scheduler
         sched.set_timesteps(p.cfg.scheduler.num_inference_steps, device=dev)
         cond = p.encode_obs(obs)
@@ -124,6 +135,7 @@ def run(cfg: BenchSamplingConfig) -> dict:
         "fgo_naive": fgo_naive,
     }
     if fgo_r is not None:
+        variants["dp3_ref"] = lambda: dp3_r.predict_action(obs, generator=g)
         variants["fgo_batched_ref"] = lambda: fgo_r.predict_action(obs, generator=g)
     times: dict[str, list[float]] = {k: [] for k in variants}
     for i in range(cfg.warmup + cfg.calls):
@@ -192,7 +204,9 @@ def run(cfg: BenchSamplingConfig) -> dict:
         "fgo_sequential_over_dp3": round(med["fgo_sequential"] / med["dp3"], 4),
         "fgo_naive_over_dp3": round(med["fgo_naive"] / med["dp3"], 4),
         **({"fgo_batched_ref_over_dp3": round(med["fgo_batched_ref"] / med["dp3"], 4),
-            "folded_conv_speedup": round(med["fgo_batched_ref"] / med["fgo_batched"], 4)} if fgo_r is not None else {}),
+            "ref_fgo_over_dp3": round(med["fgo_batched_ref"] / med["dp3_ref"], 4),
+            "folded_conv_speedup": round(med["fgo_batched_ref"] / med["fgo_batched"], 4),
+            "folded_conv_speedup_dp3": round(med["dp3_ref"] / med["dp3"], 4)} if fgo_r is not None else {}),
         "frequency_ops_ms": round(ops_ms, 4),
         "frequency_ops_share": round(ops_ms / med[default_mode], 5),
         "train_step_ms": {k: round(v, 3) for k, v in train_ms.items()},

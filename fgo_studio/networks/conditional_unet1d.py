@@ -23,13 +23,15 @@ _fold = threading.local()
 
 @contextlib.contextmanager
 def batch_folded_conv(on: bool = True) -> Iterator[None]:
-    """Inside the block (this thread only), :class:`Conv1d` runs a batch as one GEMM.
+    """Inside the block (this thread only), :class:`Conv1d` runs as one GEMM over the batch.
 
     PyTorch's native CPU convolution loops over the batch with one small GEMM per sample, and at
     2 threads it hands one sample to each thread, so each sample's GEMM runs single-threaded.
-    Folded, the batch goes into the GEMM's column dimension (``C_out × C_in·k`` times
-    ``C_in·k × B·N``): one call, the weights packed once, every thread on it. Same values to
-    float rounding (about 1e-6). FGO's two-branch pass (batch 2B) uses it on the CPU.
+    Folded, every output position of every sample is one row of a single GEMM,
+    ``cols (B·N_out × C_in·k) @ Wᵀ (C_in·k × C_out)``: one call, the weights packed once, every
+    thread on it. Same values to float rounding (about 1e-6). Sampling on the CPU uses it for DP3
+    and FGO alike (:meth:`fgo_studio.policies.base.DiffusionPolicy.predict_action`); training
+    does not.
     """
     previous = getattr(_fold, "on", False)
     _fold.on = on
@@ -39,34 +41,48 @@ def batch_folded_conv(on: bool = True) -> Iterator[None]:
         _fold.on = previous
 
 
+ROWS_MAX_WEIGHT_BYTES = 3 * 2**19
+"""Weights up to this size (1.5 MiB) go into the GEMM as its right-hand operand (output positions
+as rows); larger ones as its left-hand operand (output positions as columns). Measured per layer
+on this project's 2-core Xeon (2 MiB L2 per core; docs/cpu.md, change 6): cpu-small's largest
+convolution (327,680 weights) ran 1.5-1.8× faster with positions as rows, the paper U-Net's
+convolutions of 524,288 weights and more up to 3× faster with positions as columns."""
+
+
 def folded_conv1d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: int, padding: int) -> torch.Tensor:
     """``conv1d`` of ``x (B, C_in, N)`` with ``weight (C_out, C_in, k)`` as one GEMM: ``(B, C_out, N_out)``.
 
     Hand-written because PyTorch has no batch-folded 1-D convolution: its im2col is per sample.
-    Zero padding, dilation 1, one group. The result is a transposed view (``C_out`` outermost in
-    memory); the following GroupNorm reads it as it is.
+    Zero padding, dilation 1, one group. Small weights (:data:`ROWS_MAX_WEIGHT_BYTES`): the rows
+    of the GEMM are the output positions ``(b, n)``, ``(B·N_out × C_in·k) @ Wᵀ``, and the result
+    is a transposed view of a ``(B, N_out, C_out)`` buffer. Large weights: ``W @ (C_in·k × B·N_out)``,
+    a transposed view of a ``(C_out, B, N_out)`` buffer. The next layers read either view as it is.
     """
     b, c_in, _ = x.shape
     c_out, _, k = weight.shape
+    rows_layout = weight.numel() * weight.element_size() <= ROWS_MAX_WEIGHT_BYTES
     if k == 1 and stride == 1 and padding == 0:
-        cols = x.transpose(0, 1).reshape(c_in, -1)  # (C_in, B·N)
-        n_out = x.shape[2]
+        windows = x.unsqueeze(-1)  # (B, C_in, N, 1)
     else:
         if padding:
             x = F.pad(x, (padding, padding))
         windows = x.unfold(2, k, stride)  # (B, C_in, N_out, k)
-        n_out = windows.shape[2]
-        cols = windows.permute(1, 3, 0, 2).reshape(c_in * k, b * n_out)  # rows ordered as weight's (C_in, k)
-    w = weight.reshape(c_out, -1)
+    n_out = windows.shape[2]
+    w = weight.reshape(c_out, c_in * k)  # columns ordered (C_in, k), as the windows below
+    if rows_layout:
+        rows = windows.permute(0, 2, 1, 3).reshape(b * n_out, c_in * k)
+        out = torch.addmm(bias, rows, w.t()) if bias is not None else rows @ w.t()
+        return out.view(b, n_out, c_out).transpose(1, 2)
+    cols = windows.permute(1, 3, 0, 2).reshape(c_in * k, b * n_out)
     out = torch.addmm(bias.unsqueeze(1), w, cols) if bias is not None else w @ cols
     return out.view(c_out, b, n_out).transpose(0, 1)
 
 
 class Conv1d(nn.Conv1d):
-    """``nn.Conv1d`` (same parameters and state dict) that runs batch-folded inside :func:`batch_folded_conv`."""
+    """``nn.Conv1d`` (same parameters and state dict) that runs as one GEMM inside :func:`batch_folded_conv`."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if (x.shape[0] > 1 and getattr(_fold, "on", False) and self.groups == 1 and self.dilation == (1,)
+        if (getattr(_fold, "on", False) and self.groups == 1 and self.dilation == (1,)
                 and self.padding_mode == "zeros" and not isinstance(self.padding, str)):
             return folded_conv1d(x, self.weight, self.bias, self.stride[0], self.padding[0])
         return super().forward(x)

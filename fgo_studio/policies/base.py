@@ -23,6 +23,7 @@ from fgo_studio.config import PolicyConfig
 from fgo_studio.errors import ObservationError
 from fgo_studio.frequency import low_pass
 from fgo_studio.networks import ConditionalUnet1D, DP3Encoder
+from fgo_studio.networks.conditional_unet1d import batch_folded_conv
 from fgo_studio.normalizer import Normalizer
 from fgo_studio.trace import DenoiseStep, DenoiseTrace
 
@@ -67,6 +68,16 @@ class DiffusionPolicy(nn.Module):
     """Base of :class:`DP3Policy` and :class:`FGOPolicy`."""
 
     uses_cutoff: bool = False
+    FOLDED_CONV = True
+    """On a CPU, sampling runs each U-Net ``conv1d`` as one GEMM over the batch's output
+    positions (:func:`~fgo_studio.networks.conditional_unet1d.batch_folded_conv`) for passes of
+    at most :data:`FOLD_MAX_BATCH` rows, DP3 and FGO alike; False keeps PyTorch's own kernels."""
+    FOLD_MAX_BATCH = 8
+    """Largest pass (rows of the U-Net's batch) that sampling folds on a CPU."""
+
+    def _folds(self, batch: int) -> bool:
+        """Whether a sampling pass of ``batch`` rows folds its convolutions (see :data:`FOLDED_CONV`)."""
+        return self.FOLDED_CONV and self.device.type == "cpu" and batch <= self.FOLD_MAX_BATCH
 
     def __init__(self, cfg: PolicyConfig) -> None:
         super().__init__()
@@ -206,7 +217,7 @@ class DiffusionPolicy(nn.Module):
             x = torch.as_tensor(initial_noise, device=self.device).float()
             if tuple(x.shape) != shape:
                 raise ObservationError(f"initial_noise must have shape {shape}, got {tuple(x.shape)}")
-        with self._sample_lock:
+        with self._sample_lock, batch_folded_conv(self._folds(b)):
             sched = self._sample_scheduler
             # set_timesteps before reading the schedule: the reference code read it first, so its
             # first call after construction ran the wrong number of steps.

@@ -63,11 +63,6 @@ class FGOPolicy(DiffusionPolicy):
     call; at N = 16 those reorders cost more than the convolution, so a batch of 2 took as long
     as a batch of 4 and about twice a batch of 1. On the native path a batch of 2 costs little
     more than a batch of 1."""
-    FOLDED_CONV = True
-    """On a CPU, the batched pass also runs each ``conv1d`` as one GEMM over the whole batch
-    (:func:`~fgo_studio.networks.conditional_unet1d.batch_folded_conv`) instead of the native
-    kernel's one GEMM per sample, which at 2 threads runs each sample on one thread."""
-
     def _training_cutoff(self, k: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
         return sample_kfc_cutoffs(k, self.cfg.guidance, self.cfg.horizon, self.cfg.scheduler.num_train_timesteps, generator)
 
@@ -127,7 +122,7 @@ class FGOPolicy(DiffusionPolicy):
         x = torch.cat([x for x, _ in branches], dim=0)
         f = torch.cat([torch.full((b,), f, device=x.device, dtype=torch.long) for _, f in branches])
         small_cpu = x.device.type == "cpu" and x.shape[0] <= self.NATIVE_CONV_MAX_BATCH
-        with _native_conv(small_cpu), batch_folded_conv(small_cpu and self.FOLDED_CONV):
+        with _native_conv(small_cpu), batch_folded_conv(self._folds(x.shape[0])):
             out = self.unet(x, t.expand(x.shape[0]), cond.repeat(len(branches), 1), f)
         return list(out.split(b, dim=0))
 
