@@ -108,24 +108,19 @@ def run(cfg: BenchSamplingConfig) -> dict:
 
     @torch.no_grad()
     def fgo_naive() -> torch.Tensor:
-        """Algorithm 2 as a plain two-pass loop (both branches at every step)."""
+        """Algorithm 2 as a plain two-pass loop (both branches at every step), on the same
+        convolution kernels as ``predict_action``."""
         p = fgo_s
-        return _naive_loop(p)
-
-    def _naive_loop(p) -> torch.Tensor:
-        with batch_folded_conv(p._folds(1)):  # the same convolution kernels as predict_action
-            return _naive_steps(p)
-
-    def _naive_steps(p) -> torch.Tensor:
         sched = p._sample_scheduler
         sched.set_timesteps(p.cfg.scheduler.num_inference_steps, device=dev)
         cond = p.encode_obs(obs)
         x = torch.randn((1, 16, 10), generator=g, device=dev)
-        for t, f_t, w in guidance_schedule([int(t) for t in sched.timesteps], p.cfg.guidance, 16):
-            tt = torch.tensor([t], device=dev)
-            e_b = p.unet(low_pass(x, 3), tt, cond, torch.tensor([3], device=dev))
-            e_f = p.unet(low_pass(x, f_t), tt, cond, torch.tensor([f_t], device=dev))
-            x = sched.step((1 - w) * e_b + w * e_f, t, x).prev_sample
+        with batch_folded_conv(p._folds(1)):
+            for t, f_t, w in guidance_schedule([int(t) for t in sched.timesteps], p.cfg.guidance, 16):
+                tt = torch.tensor([t], device=dev)
+                e_b = p.unet(low_pass(x, 3), tt, cond, torch.tensor([3], device=dev))
+                e_f = p.unet(low_pass(x, f_t), tt, cond, torch.tensor([f_t], device=dev))
+                x = sched.step((1 - w) * e_b + w * e_f, t, x).prev_sample
         return x
 
     variants = {
