@@ -40,6 +40,9 @@ def test_smoothness_experiment_smoke(tmp_path):
     assert {k: os.stat(tmp_path / "exp" / "eval" / f"{k}.json").st_mtime_ns for k in keys} == stamps
     assert again["rows"] == res["rows"]
     assert "eval 0 of 5 methods" in again["timings_s"]
+    # the first run's phase times are kept beside the resumed run's
+    assert again["timings_history"] == [res["timings_s"], again["timings_s"]]
+    assert "Earlier runs into this folder (min): run 1: " in (tmp_path / "exp" / "results.md").read_text()
 
     # Ablations asked for later: finished evaluations stay; one FGO is trained with p_base = 0 and
     # FGO's own checkpoint is sampled with f_base = N.

@@ -99,6 +99,24 @@ def _phase(name: str, t0: float, timings: dict[str, float]) -> None:
     print(f"[smoothness] {name}: {timings[name] / 60:.1f} min")
 
 
+def _format_timings(timings: dict[str, float]) -> str:
+    return ", ".join(f"{k} {v / 60:.1f}" for k, v in timings.items())
+
+
+def _earlier_timings(path: Path) -> list[dict[str, float]]:
+    """Phase times of the earlier runs into this folder, oldest first, from its ``results.json``
+    (a resumed run does little work, and its own times alone would hide what the folder cost)."""
+    from trainers.run_folder import read_json
+
+    if not path.exists():
+        return []
+    try:
+        prev = read_json(path)
+    except Exception:  # noqa: BLE001 - a damaged file only loses the history
+        return []
+    return list(prev.get("timings_history", [prev["timings_s"]] if "timings_s" in prev else []))
+
+
 def _train_one(cfg) -> str:
     """Train one policy (top level so a spawned process can run it); returns latest.pt."""
     from trainers.train import train
@@ -195,6 +213,7 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
     root = Path(args.out)
     root.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
+    history = [*_earlier_timings(root / "results.json"), timings]
 
     t0 = time.perf_counter()
     moving = args.obs == "pointcloud" and args.drop_static
@@ -247,10 +266,12 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
         "ATV in action units per control step over the first 32 executed commands; JerkRMS in rad/s³ from the "
         "joint positions over the first 32 control steps (Δt = 1/20 s); latency in ms per chunk inference.",
         "", "Figures: success_vs_jerk.png (trade-off), val_loss.png (validation loss per step).",
-        "", "Phase times (min): " + ", ".join(f"{k} {v / 60:.1f}" for k, v in timings.items()), "",
+        "", "Phase times (min): " + _format_timings(timings), "",
+        *(["Earlier runs into this folder (min): " + "; ".join(f"run {i + 1}: {_format_timings(t)}" for i, t in enumerate(history[:-1])), ""]
+          if len(history) > 1 else []),
     ])
     results = {"args": asdict(args), "dataset": gen, "checkpoints": ckpts, "rows": rows, "points": points,
-               "jerk_change_percent": jerk_change, "timings_s": timings, "val_loss": curves, "evaluations": evals}
+               "jerk_change_percent": jerk_change, "timings_s": timings, "timings_history": history, "val_loss": curves, "evaluations": evals}
     write_json_atomic(root / "results.json", results)
     tmp = root / ".results.md.tmp"
     tmp.write_text(md)
