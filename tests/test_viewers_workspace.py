@@ -80,6 +80,33 @@ def test_studio_command_terminal_log_and_jobs(tmp_path):
     assert "No private macro file found" in log and "DEBUG viewers.studio.robosuite" in log
 
 
+def test_ctrl_c_while_the_scene_is_being_built_stops_the_studio(tmp_path):
+    """SIGINT right after start-up (before the scene is built) stops the studio with 0, also when
+    it was started with SIGINT ignored; the signal used to be lost in that window."""
+    env = {**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "fgo_studio.cli", "studio", "--port", "0", "--workspace", str(tmp_path / "ws")],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=tmp_path,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    seen: list[str] = []
+    try:
+        q = read_lines(proc)
+        wait_line(q, seen, "building the 'lift' scene", 120)
+        proc.send_signal(signal.SIGINT)
+        try:
+            rc = proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"the studio did not exit 60 s after an early Ctrl-C; terminal {seen}") from None
+        time.sleep(0.2)
+        while not q.empty():
+            seen.append(q.get())
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert rc == 0, seen
+    assert any("stopped while starting" in line or "stopping" in line for line in seen), seen
+    assert not any("Traceback" in line for line in seen), seen
+
+
 def test_exit_watchdog_ends_a_hung_shutdown_with_its_stacks_in_the_log(tmp_path):
     """A shutdown that hangs (here: a non-daemon thread that never ends) still exits, with 0, and
     the log says where every thread was."""
