@@ -43,6 +43,20 @@ def wait_line(q: "queue.Queue[str]", seen: list[str], needle: str, timeout: floa
     raise AssertionError(f"no line with {needle!r} after {timeout} s; got {seen}")
 
 
+def interrupt(proc: subprocess.Popen, q: "queue.Queue[str]", seen: list[str], ws) -> int:
+    """Ctrl-C (SIGINT) to the studio; its exit code within 60 s, with its last lines added to ``seen``."""
+    proc.send_signal(signal.SIGINT)
+    try:
+        rc = proc.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        tail = (ws / "studio.log").read_text()[-4000:] if (ws / "studio.log").exists() else "(no studio.log)"
+        raise AssertionError(f"the studio did not exit 60 s after Ctrl-C; terminal {seen}; studio.log ends:\n{tail}") from None
+    time.sleep(0.2)
+    while not q.empty():
+        seen.append(q.get())
+    return rc
+
+
 def test_studio_command_terminal_log_and_jobs(tmp_path):
     ws = tmp_path / "ws"
     env = {**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
@@ -59,15 +73,7 @@ def test_studio_command_terminal_log_and_jobs(tmp_path):
         jm = JobManager(ws / "runs")
         jm.submit("command", {"argv": [sys.executable, "-c", "pass"]}, name="from-cli")
         wait_line(q, seen, "job from-cli (command) finished", 60)
-        proc.send_signal(signal.SIGINT)
-        try:
-            assert proc.wait(timeout=60) == 0
-        except subprocess.TimeoutExpired:
-            tail = (ws / "studio.log").read_text()[-4000:] if (ws / "studio.log").exists() else "(no studio.log)"
-            raise AssertionError(f"the studio did not exit 60 s after Ctrl-C; terminal {seen}; studio.log ends:\n{tail}") from None
-        time.sleep(0.2)
-        while not q.empty():
-            seen.append(q.get())
+        assert interrupt(proc, q, seen, ws) == 0
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -91,14 +97,7 @@ def test_ctrl_c_while_the_scene_is_being_built_stops_the_studio(tmp_path):
     try:
         q = read_lines(proc)
         wait_line(q, seen, "building the 'lift' scene", 120)
-        proc.send_signal(signal.SIGINT)
-        try:
-            rc = proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            raise AssertionError(f"the studio did not exit 60 s after an early Ctrl-C; terminal {seen}") from None
-        time.sleep(0.2)
-        while not q.empty():
-            seen.append(q.get())
+        rc = interrupt(proc, q, seen, tmp_path / "ws")
     finally:
         if proc.poll() is None:
             proc.kill()
