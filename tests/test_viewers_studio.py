@@ -124,17 +124,43 @@ def test_play_pause_and_play_to_success(app, page):
     set_input(page, sim.seed_input, "Seed", "1", 1)
     press(page, "Reset")
     wait_until(lambda: sim.seed == 1 and sim.t == 0, what="reset with seed 1")
-    press(page, "Play")
-    wait_until(lambda: sim.t >= 5, what="the rollout to play")
-    press(page, "Pause")
-    wait_until(lambda: not sim.playing, what="pause")
+    # Lift's seed-1 episode ends after 43 steps, 2 s at 20 Hz: on a loaded CI machine a click can
+    # take that long to arrive. At 4 Hz the Pause below has 10 s to reach the studio mid-episode.
+    app.worker.period = 0.25
+    try:
+        press(page, "Play")
+        wait_until(lambda: sim.t >= 1, what="the rollout to play")
+        press(page, "Pause")
+        wait_until(lambda: not sim.playing, what="pause")
+    finally:
+        app.worker.period = 1.0 / app.env.spec.control_freq
     t = sim.t
+    assert t >= 1 and sim.success_steps < app.env.spec.success_hold, f"paused at step {t}, not mid-episode"
     time.sleep(0.3)
     assert sim.t == t, "pause must stop stepping"
     press(page, "Play")
     wait_until(lambda: not sim.playing, timeout=60, what="the rollout to finish")
     assert sim.success, f"the lift expert did not succeed in {sim.t} steps"
     wait_until(lambda: page.get_by_text("Success: yes").count() == 1, what="the success indicator")
+
+
+def test_a_pause_click_arriving_after_the_episode_ended_is_not_read_as_play(app):
+    sim = app.simulation
+    on_worker(app, sim.reset, 1)
+    sim.play()
+    wait_until(lambda: not sim.playing, timeout=60, what="the rollout to end by itself")
+    t_end = sim.t
+    assert sim.success_steps >= app.env.spec.success_hold
+    sim.toggle_play(sim.play)  # the click the user sent while the button still read "Pause"
+    on_worker(app, lambda: None)
+    assert not sim.playing and sim.t == t_end, "a stale Pause click must not start a new episode"
+    assert sim.play_button.label == "Play"
+    time.sleep(sim.STALE_CLICK_S)
+    sim.toggle_play(sim.play)  # a real Play, later: a new episode
+    on_worker(app, lambda: None)  # play() queued the reset before it started the ticker
+    assert sim.playing and sim.play_button.label == "Pause"
+    sim.stop()
+    assert sim.seed == int(sim.seed_input.value) and sim.t < t_end, "Play after an ended episode starts a new one"
 
 
 @pytest.fixture(scope="module")

@@ -10,6 +10,7 @@ traces, file I/O) to the compute worker (:meth:`Panel.compute`).
 from __future__ import annotations
 
 import logging
+import time
 from concurrent.futures import Future
 from typing import TYPE_CHECKING, Any, Callable
 
@@ -124,13 +125,40 @@ class PlayingPanel(Panel):
 
     ticker = "panel"
 
+    STALE_CLICK_S = 1.0
+    """A Play/Pause click this soon [s] after the playback ended by itself is taken as the Pause the
+    user sent while the button still read "Pause", and ignored (it would otherwise start over)."""
+
+    _ended_at: float | None = None
+
     @property
     def playing(self) -> bool:
         return self.ctx.sim.is_ticking(self.ticker)
 
     def _start_playing(self) -> None:
+        self._ended_at = None
         self._set_play_label("Pause")
-        self.ctx.sim.set_ticker(self.ticker, self._tick)
+        self.ctx.sim.set_ticker(self.ticker, self._ticked)
+
+    def _ticked(self) -> bool:
+        """One tick (sim worker); notes when the playback ends by itself (``_tick`` returned False)."""
+        if self._tick():
+            return True
+        self._ended_at = time.monotonic()
+        return False
+
+    def toggle_play(self, play: Callable[[], None]) -> None:
+        """A click on the Play/Pause button: pause while playing, else ``play()``.
+
+        The button's label reaches the browser a moment after the playback ends; a click that
+        arrives within :attr:`STALE_CLICK_S` of that end was sent as "Pause" and does nothing.
+        """
+        if self.playing:
+            self.stop()
+        elif self._ended_at is not None and time.monotonic() - self._ended_at < self.STALE_CLICK_S:
+            log.info("%s: a Pause click arrived after the playback had ended; ignored", self.title)
+        else:
+            play()
 
     def stop(self) -> None:
         self.ctx.sim.set_ticker(self.ticker, None)

@@ -145,15 +145,7 @@ class EvaluatePanel(PlayingPanel):
             if event.client is not None and self.rollout is not None:
                 self.submit(self.show_frame, int(self.frame_slider.value))
 
-        @self.play_button.on_click
-        def _(_) -> None:
-            if self.playing:
-                self.stop()
-            elif self.rollout is not None:
-                self.ctx.activate(self)
-                if self.frame >= len(self.rollout["states"]) - 1:
-                    self.submit(self.show_frame, 0)
-                self._start_playing()
+        self.play_button.on_click(lambda _: self.toggle_play(self.play))
 
     # --- life cycle ---------------------------------------------------------------------------------
     def start(self) -> None:
@@ -323,6 +315,15 @@ class EvaluatePanel(PlayingPanel):
     def planned_points(self) -> np.ndarray:
         """The planned chunk's segments ``(N-1, 2, 3)`` as last sent to the browsers."""
         return np.asarray(self._nodes["chunk"].points, np.float64).copy()
+
+    def play(self) -> None:
+        """Play the loaded rollout from the current frame (from the start when at the last frame)."""
+        if self.rollout is None:
+            return
+        self.ctx.activate(self)
+        if self.frame >= len(self.rollout["states"]) - 1:
+            self.submit(self.show_frame, 0)
+        self._start_playing()
 
     def _tick(self) -> bool:
         if self.rollout is None or self.frame >= len(self.rollout["states"]) - 1:
