@@ -139,6 +139,7 @@ def test_play_pause_and_play_to_success(app, page):
     time.sleep(0.3)
     assert sim.t == t, "pause must stop stepping"
     press(page, "Play")
+    wait_until(lambda: sim.t > t, what="Play to continue the episode")  # the click has arrived
     wait_until(lambda: not sim.playing, timeout=60, what="the rollout to finish")
     assert sim.success, f"the lift expert did not succeed in {sim.t} steps"
     wait_until(lambda: page.get_by_text("Success: yes").count() == 1, what="the success indicator")
