@@ -152,12 +152,12 @@ def test_a_pause_click_arriving_after_the_episode_ended_is_not_read_as_play(app)
     wait_until(lambda: not sim.playing, timeout=60, what="the rollout to end by itself")
     t_end = sim.t
     assert sim.success_steps >= app.env.spec.success_hold
-    sim.toggle_play(sim.play)  # the click the user sent while the button still read "Pause"
+    sim.toggle_play()  # the click the user sent while the button still read "Pause"
     on_worker(app, lambda: None)
     assert not sim.playing and sim.t == t_end, "a stale Pause click must not start a new episode"
     assert sim.play_button.label == "Play"
     time.sleep(sim.STALE_CLICK_S)
-    sim.toggle_play(sim.play)  # a real Play, later: a new episode
+    sim.toggle_play()  # a real Play, later: a new episode
     on_worker(app, lambda: None)  # play() queued the reset before it started the ticker
     assert sim.playing and sim.play_button.label == "Pause"
     sim.stop()

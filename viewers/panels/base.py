@@ -119,8 +119,8 @@ class Panel:
 class PlayingPanel(Panel):
     """A panel that plays something at the control rate through a sim-worker ticker named :attr:`ticker`.
 
-    Subclasses set :attr:`ticker`, create ``self.play_button`` in :meth:`build` and define
-    ``_tick() -> bool`` (False stops playing).
+    Subclasses set :attr:`ticker`, create ``self.play_button`` in :meth:`build` (its clicks go to
+    :meth:`toggle_play`) and define ``play()`` and ``_tick() -> bool`` (False stops playing).
     """
 
     ticker = "panel"
@@ -147,8 +147,11 @@ class PlayingPanel(Panel):
         self._ended_at = time.monotonic()
         return False
 
-    def toggle_play(self, play: Callable[[], None]) -> None:
-        """A click on the Play/Pause button: pause while playing, else ``play()``.
+    def play(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def toggle_play(self) -> None:
+        """A click on the Play/Pause button: pause while playing, else :meth:`play`.
 
         The button's label reaches the browser a moment after the playback ends; a click that
         arrives within :attr:`STALE_CLICK_S` of that end was sent as "Pause" and does nothing.
@@ -158,7 +161,7 @@ class PlayingPanel(Panel):
         elif self._ended_at is not None and time.monotonic() - self._ended_at < self.STALE_CLICK_S:
             log.info("%s: a Pause click arrived after the playback had ended; ignored", self.title)
         else:
-            play()
+            self.play()
 
     def stop(self) -> None:
         self.ctx.sim.set_ticker(self.ticker, None)

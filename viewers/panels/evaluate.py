@@ -145,7 +145,7 @@ class EvaluatePanel(PlayingPanel):
             if event.client is not None and self.rollout is not None:
                 self.submit(self.show_frame, int(self.frame_slider.value))
 
-        self.play_button.on_click(lambda _: self.toggle_play(self.play))
+        self.play_button.on_click(lambda _: self.toggle_play())
 
     # --- life cycle ---------------------------------------------------------------------------------
     def start(self) -> None:

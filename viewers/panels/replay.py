@@ -83,7 +83,7 @@ class ReplayPanel(PlayingPanel):
             if not pending:  # coalesce a fast drag into one job
                 self.submit(self._apply_wanted_frame)
 
-        self.play_button.on_click(lambda _: self.toggle_play(self.play))
+        self.play_button.on_click(lambda _: self.toggle_play())
 
     def start(self) -> None:
         if self._initial:  # after the Simulation panel's first reset, so the first frame stays shown

@@ -48,7 +48,7 @@ class SimulationPanel(PlayingPanel):
             self.stop()
             self.submit(self.reset, int(self.seed_input.value))
 
-        self.play_button.on_click(lambda _: self.toggle_play(self.play))
+        self.play_button.on_click(lambda _: self.toggle_play())
 
         @self.step_button.on_click
         def _(_) -> None:
