@@ -64,9 +64,49 @@ def test_smoothness_experiment_smoke(tmp_path):
 
 
 @pytest.mark.slow
+def test_curve_evaluates_the_periodic_checkpoints_on_the_same_seeds(tmp_path):
+    from PIL import Image
+
+    from trainers.experiment import curve_steps
+
+    assert curve_steps(6000) == [1500, 3000, 4500, 6000] and curve_steps(2) == [1, 2] and curve_steps(5) == [1, 2, 3, 4, 5]
+    args = SmoothnessArgs(out=str(tmp_path / "exp"), demos=2, train_steps=2, episodes=2, max_steps=12, batch_size=4,
+                          threads=1, device="cpu", lowpass=(), ensemble=False, parallel=1, curve=True)
+    res = run_smoothness(args)
+    assert [r["method"] for r in res["rows"]] == ["DP3", "FGO"]
+    assert {k: [p["step"] for p in v] for k, v in res["curve"].items()} == {"DP3": [1, 2], "FGO": [1, 2]}
+    for run, label in (("dp3", "DP3"), ("fgo", "FGO")):
+        first = json.loads((tmp_path / "exp" / "eval" / "curve" / f"{run}_step_0000001.json").read_text())
+        ck = first["checkpoints"][0]
+        assert ck["step"] == 1 and ck["policy"] == run and ck["checkpoint"].endswith(f"{run}/checkpoints/step_0000001.pt")
+        assert first["seeds"] == [0, 1]  # the experiment's own seeds
+        at1, last = res["curve"][label]
+        assert at1["success_mean"] == ck["aggregate"]["success_rate"]["mean"]
+        assert at1["jerk_mean"] == ck["aggregate"]["jerk_rms"]["mean"]
+        main = res["evaluations"][run]["checkpoints"][0]
+        assert main["step"] == 2 and last["jerk_mean"] == main["aggregate"]["jerk_rms"]["mean"]  # the last step is latest.pt
+    md = (tmp_path / "exp" / "results.md").read_text()
+    assert "| training step | DP3: success (%) / JerkRMS | FGO: success (%) / JerkRMS |" in md
+    assert f"| 1 | {100 * res['curve']['DP3'][0]['success_mean']:.1f} / {res['curve']['DP3'][0]['jerk_mean']:.2f} |" in md
+    img = np.asarray(Image.open(tmp_path / "exp" / "success_vs_step.png").convert("L"), dtype=float)
+    assert img.shape[1] > 600 and img.std() > 10
+
+    # Run again: the checkpoint evaluations are kept, not recomputed.
+    stamp = os.stat(tmp_path / "exp" / "eval" / "curve" / "fgo_step_0000001.json").st_mtime_ns
+    again = run_smoothness(args)
+    assert os.stat(tmp_path / "exp" / "eval" / "curve" / "fgo_step_0000001.json").st_mtime_ns == stamp
+    assert "curve 0 checkpoint evaluations" in again["timings_s"] and again["curve"] == res["curve"]
+
+    # A checkpoint that is gone leaves its step out instead of failing the experiment.
+    os.remove(tmp_path / "exp" / "runs" / "dp3" / "checkpoints" / "step_0000001.pt")
+    gone = run_smoothness(args)
+    assert [p["step"] for p in gone["curve"]["DP3"]] == [2] and [p["step"] for p in gone["curve"]["FGO"]] == [1, 2]
+
+
+@pytest.mark.slow
 def test_smoothness_over_seeds_reports_mean_and_std(tmp_path):
     args = SmoothnessArgs(out=str(tmp_path / "exp"), demos=2, train_steps=2, episodes=2, max_steps=12, batch_size=4,
-                          threads=1, device="cpu", lowpass=(4,), ensemble=False, parallel=1, seeds=(3, 4))
+                          threads=1, device="cpu", lowpass=(4,), ensemble=False, parallel=1, seeds=(3, 4), curve=True)
     out = run_seeds(args)
     assert [p["method"] for p in out["points"]] == ["DP3", "DP3 + low-pass (f=4)", "FGO"]
     per = {s: json.loads((tmp_path / "exp" / f"seed_{s}" / "results.json").read_text()) for s in (3, 4)}
@@ -76,6 +116,13 @@ def test_smoothness_over_seeds_reports_mean_and_std(tmp_path):
     seeds_used = [per[s]["evaluations"]["fgo"]["seeds"] for s in (3, 4)]
     assert seeds_used == [[3, 4], [4, 5]]
     assert "mean ± std over seeds" in (tmp_path / "exp" / "results.md").read_text()
+    # the curve over seeds: at each checkpoint, the mean and std of the seeds' own curves
+    for label in ("DP3", "FGO"):
+        assert [p["step"] for p in out["curve"][label]] == [1, 2]
+        for i, p in enumerate(out["curve"][label]):
+            succ = [per[s]["curve"][label][i]["success_mean"] for s in (3, 4)]
+            assert p["success_mean"] == pytest.approx(np.mean(succ)) and p["success_err"] == pytest.approx(np.std(succ, ddof=1))
+    assert (tmp_path / "exp" / "success_vs_step.png").stat().st_size > 10_000
 
 
 def test_bad_experiment_arguments_name_what_was_expected():

@@ -61,6 +61,10 @@ class SmoothnessArgs:
     """Cut-offs of the post-hoc low-pass baselines applied to DP3's chunks (one evaluation each)."""
     ensemble: bool = True
     """Also evaluate DP3 with ACT-style temporal ensembling."""
+    curve: bool = False
+    """Also evaluate DP3 and FGO at their periodic checkpoints (every train_steps // 4 steps) on the
+    same seeds: success and JerkRMS against training step (success_vs_step.png and a table in
+    results.md), to tell whether success has stopped rising at this budget."""
     ablations: tuple[Literal["cosine", "omega1", "full_band", "p_base0", "no_kfc"], ...] = ()
     """FGO ablations, each evaluated on the same seeds. Sampling ablations reuse FGO's checkpoint:
     cosine (cosine f_t/ω_t schedule), omega1 (constant ω = 1: the fine branch only, f_t still ramping),
@@ -202,11 +206,68 @@ def _val_curves(root: Path, names: list[str]) -> dict[str, tuple[list[int], list
     return curves
 
 
+CURVE_RUNS = {"dp3": "DP3", "fgo": "FGO"}
+"""Policies whose periodic checkpoints ``--curve`` evaluates: run name and label."""
+
+
+def curve_steps(train_steps: int) -> list[int]:
+    """Training steps of ``--curve``: the periodic checkpoints (every ``train_steps // 4``) and the last step."""
+    every = max(1, train_steps // 4)
+    return sorted({*range(every, train_steps, every), train_steps})
+
+
+def _checkpoint_curve(args: SmoothnessArgs, root: Path, main_evals: dict, common: dict) -> tuple[dict[str, list[dict]], int]:
+    """Success and JerkRMS of DP3 and FGO at each of :func:`curve_steps`, on the experiment's seeds.
+
+    The last step is the main evaluation (``latest.pt``); the others evaluate ``step_XXXXXXX.pt``
+    into ``eval/curve/<run>_step_XXXXXXX.json`` and are kept when the folder is run again. A step
+    whose checkpoint is missing (a run folder trained with another ``ckpt_every``) is left out and
+    named. Returns ``({label: [{"step", "episodes", success/jerk mean and std}, ...]}, evaluations run)``.
+    """
+    from trainers.evaluate import EvalConfig
+    from trainers.run_folder import RunFolder
+
+    cfgs, missing = {}, []
+    for run in CURVE_RUNS:
+        for s in curve_steps(args.train_steps)[:-1]:
+            ck = RunFolder(root / "runs" / run).step_checkpoint(s)
+            if not ck.exists():
+                missing.append(str(ck))
+                continue
+            cfgs[(run, s)] = EvalConfig(checkpoints=(str(ck),), baseline="none",
+                                        out=str(root / "eval" / "curve" / f"{run}_step_{s:07d}.json"), **common)
+    if missing:
+        print(f"[smoothness] --curve: no checkpoint at {', '.join(missing)}; those steps are left out")
+    done = {k: _finished_eval(Path(c.out), c) for k, c in cfgs.items()}
+    todo = [k for k, r in done.items() if r is None]
+    for k, r in zip(todo, _map(_eval_one, [cfgs[k] for k in todo], args.parallel)):
+        done[k] = r
+    curve: dict[str, list[dict]] = {}
+    for run, label in CURVE_RUNS.items():
+        pts = [(s, done[(run, s)]) for s in curve_steps(args.train_steps)[:-1] if (run, s) in done]
+        pts.append((args.train_steps, main_evals[run]))
+        curve[label] = [{"step": s, "episodes": args.episodes, **_point(label, r["checkpoints"][0]["aggregate"])} for s, r in pts]
+    return curve, len(todo)
+
+
+def _curve_table(curve: dict[str, list[dict]]) -> str:
+    """Markdown: one row per training step, success (%) / JerkRMS per policy."""
+    labels = list(curve)
+    by_step = {label: {p["step"]: p for p in pts} for label, pts in curve.items()}
+    steps = sorted({p["step"] for pts in curve.values() for p in pts})
+    lines = ["| training step | " + " | ".join(f"{lb}: success (%) / JerkRMS" for lb in labels) + " |",
+             "|---|" + "---|" * len(labels)]
+    for s in steps:
+        cells = [f"{100 * p['success_mean']:.1f} / {p['jerk_mean']:.2f}" if (p := by_step[lb].get(s)) else "—" for lb in labels]
+        lines.append(f"| {s} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def run_smoothness(args: SmoothnessArgs) -> dict:
     """Run the whole experiment for ``args.seed``; returns the results also written to ``DIR/results.json``."""
     from fgo_studio.data.generate import generate_dataset
     from trainers.evaluate import EvalConfig, format_table, results_rows
-    from trainers.experiment_plots import plot_tradeoff, plot_val_loss
+    from trainers.experiment_plots import plot_success_vs_step, plot_tradeoff, plot_val_loss
     from trainers.run_folder import write_json_atomic
     from trainers.train_config import TrainConfig
 
@@ -246,6 +307,12 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
         evals[key] = r
     _phase(f"eval {len(todo)} of {len(methods)} methods", t0, timings)
 
+    curve: dict[str, list[dict]] = {}
+    if args.curve:
+        t0 = time.perf_counter()
+        curve, n_curve = _checkpoint_curve(args, root, evals, common)
+        _phase(f"curve {n_curve} checkpoint evaluations", t0, timings)
+
     rows = [results_rows(evals[key], label)[0] for key, label, *_ in methods]
     aggs = {key: evals[key]["checkpoints"][0]["aggregate"] for key, *_ in methods}
     j_dp3, j_fgo = aggs["dp3"]["jerk_rms"]["mean"], aggs["fgo"]["jerk_rms"]["mean"]
@@ -259,19 +326,24 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
     plot_tradeoff(points, root / "success_vs_jerk.png", title)
     curves = _val_curves(root, list(runs))
     plot_val_loss(curves, root / "val_loss.png", title)
+    if curve:
+        plot_success_vs_step(curve, root / "success_vs_step.png", title + " (± standard error over episodes)")
     table = format_table(rows)
     md = "\n".join([
         "# Smoothness experiment", "", header, "", table, "",
         f"FGO vs DP3 JerkRMS: {jerk_change:+.1f}% (paper, Can: −20%).",
         "ATV in action units per control step over the first 32 executed commands; JerkRMS in rad/s³ from the "
         "joint positions over the first 32 control steps (Δt = 1/20 s); latency in ms per chunk inference.",
-        "", "Figures: success_vs_jerk.png (trade-off), val_loss.png (validation loss per step).",
+        *(["", f"Success and JerkRMS against training step (the same {args.episodes} seeds; the last row is the table above):",
+            "", _curve_table(curve)] if curve else []),
+        "", "Figures: success_vs_jerk.png (trade-off), val_loss.png (validation loss per step)"
+        + (", success_vs_step.png (success and JerkRMS per checkpoint)." if curve else "."),
         "", "Phase times (min): " + _format_timings(timings), "",
         *(["Earlier runs into this folder (min): " + "; ".join(f"run {i + 1}: {_format_timings(t)}" for i, t in enumerate(history[:-1])), ""]
           if len(history) > 1 else []),
     ])
     results = {"args": asdict(args), "dataset": gen, "checkpoints": ckpts, "rows": rows, "points": points,
-               "jerk_change_percent": jerk_change, "timings_s": timings, "timings_history": history, "val_loss": curves, "evaluations": evals}
+               "jerk_change_percent": jerk_change, "timings_s": timings, "timings_history": history, "val_loss": curves, "curve": curve, "evaluations": evals}
     write_json_atomic(root / "results.json", results)
     tmp = root / ".results.md.tmp"
     tmp.write_text(md)
@@ -288,13 +360,27 @@ def _mean_std(xs: list[float]) -> tuple[float, float]:
     return m, (math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1)) if len(xs) > 1 else 0.0)
 
 
+def _curve_over_seeds(per_seed: list[dict[str, list[dict]]]) -> dict[str, list[dict]]:
+    """Mean ± std over seeds of each policy's curve, at the steps every seed has."""
+    out = {}
+    for label in per_seed[0]:
+        by_step = [{p["step"]: p for p in c.get(label, [])} for c in per_seed]
+        pts = []
+        for s in sorted(set.intersection(*(set(b) for b in by_step))):
+            (sm, ss), (jm, js) = (_mean_std([b[s][k] for b in by_step]) for k in ("success_mean", "jerk_mean"))
+            pts.append({"step": s, "episodes": by_step[0][s]["episodes"], "method": label, "success_mean": sm, "success_std": ss,
+                        "success_err": ss, "jerk_mean": jm, "jerk_std": js, "jerk_err": js, "seeds": len(per_seed)})
+        out[label] = pts
+    return out
+
+
 def run_seeds(args: SmoothnessArgs) -> dict:
     """Run :func:`run_smoothness` once per seed of ``args.seeds`` and aggregate over the seeds.
 
     Per method, the per-seed means of success and JerkRMS are averaged; ± is their standard
     deviation over seeds (not over episodes).
     """
-    from trainers.experiment_plots import plot_tradeoff
+    from trainers.experiment_plots import plot_success_vs_step, plot_tradeoff
     from trainers.run_folder import write_json_atomic
 
     root = Path(args.out)
@@ -315,9 +401,14 @@ def run_seeds(args: SmoothnessArgs) -> dict:
     title = (f"{args.task}, {args.obs}, {args.demos} demos, {args.train_steps} steps, {args.episodes} episodes, "
              f"seeds {', '.join(map(str, args.seeds))} (mean ± std over seeds)")
     plot_tradeoff(points, root / "success_vs_jerk.png", title)
+    curve = _curve_over_seeds([per_seed[s]["curve"] for s in args.seeds]) if args.curve else {}
+    if curve:
+        plot_success_vs_step(curve, root / "success_vs_step.png", title)
     md = "\n".join(["# Smoothness experiment over seeds", "", title, "", *lines, "",
+                     *(["Success and JerkRMS against training step, mean over seeds:", "", _curve_table(curve), ""] if curve else []),
                      f"Wall time: {wall / 60:.1f} min for {len(args.seeds)} seeds.", ""])
-    out = {"args": asdict(args), "points": points, "wall_s": wall, "per_seed": {str(s): r["rows"] for s, r in per_seed.items()}}
+    out = {"args": asdict(args), "points": points, "curve": curve, "wall_s": wall,
+           "per_seed": {str(s): r["rows"] for s, r in per_seed.items()}}
     write_json_atomic(root / "results.json", out)
     tmp = root / ".results.md.tmp"
     tmp.write_text(md)

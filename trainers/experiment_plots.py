@@ -4,10 +4,13 @@
   bars, so a reader sees where FGO sits among the post-hoc cut-offs.
 - :func:`plot_val_loss`: the validation-loss curves of the trainings (from ``events.jsonl``), so a
   reader can judge convergence when the budget is smaller than the paper's.
+- :func:`plot_success_vs_step`: success and JerkRMS of the periodic checkpoints against training
+  step, so a reader sees whether success has stopped rising (the validation loss does not tell).
 """
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Any, Sequence
@@ -78,6 +81,48 @@ def plot_val_loss(curves: dict[str, tuple[list[int], list[float]]], path: str | 
     ax.grid(alpha=0.3, which="both")
     ax.legend()
     ax.set_title(title, fontsize=9)
+    try:
+        return _save(fig, path)
+    finally:
+        plt.close(fig)
+
+
+def plot_success_vs_step(curve: dict[str, Sequence[dict[str, Any]]], path: str | os.PathLike, title: str) -> Path:
+    """Success (%) and JerkRMS (rad/s³) against training step, one line per policy.
+
+    Args:
+        curve: ``{label: [{"step", "episodes", "success_mean", "jerk_mean", "jerk_std"}, ...]}``;
+            success in [0, 1]. Error bars are ``success_err`` / ``jerk_err`` where a point has
+            them (for example the std over seeds), else standard errors over the episodes:
+            binomial ``sqrt(p (1 - p) / n)`` for success, ``std / sqrt(n)`` for JerkRMS.
+        path: PNG to write.
+        title: figure title (task, observations, budget).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colours = {"FGO": "#d62728", "DP3": "#1f77b4"}
+    fig, (ax_s, ax_j) = plt.subplots(1, 2, figsize=(9.6, 3.8))
+    for label, pts in curve.items():
+        pts = sorted(pts, key=lambda p: p["step"])
+        steps = [p["step"] for p in pts]
+        n = [max(1, int(p["episodes"])) for p in pts]
+        succ = [100 * p["success_mean"] for p in pts]
+        s_err = [100 * p.get("success_err", math.sqrt(p["success_mean"] * (1 - p["success_mean"]) / k)) for p, k in zip(pts, n)]
+        j_err = [p.get("jerk_err", p["jerk_std"] / math.sqrt(k)) for p, k in zip(pts, n)]
+        kw = dict(marker="o", markersize=4, capsize=3, color=colours.get(label), label=label)
+        ax_s.errorbar(steps, succ, yerr=s_err, **kw)
+        ax_j.errorbar(steps, [p["jerk_mean"] for p in pts], yerr=j_err, **kw)
+    ax_s.set_ylabel("success (%)")
+    ax_s.set_ylim(-5, 105)
+    ax_j.set_ylabel("JerkRMS (rad/s³), lower is smoother")
+    for ax in (ax_s, ax_j):
+        ax.set_xlabel("training step")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title, fontsize=9)
     try:
         return _save(fig, path)
     finally:
