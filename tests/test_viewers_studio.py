@@ -125,17 +125,21 @@ def test_play_pause_and_play_to_success(app, page):
     press(page, "Reset")
     wait_until(lambda: sim.seed == 1 and sim.t == 0, what="reset with seed 1")
     # Lift's seed-1 episode ends after 43 steps, 2 s at 20 Hz: on a loaded CI machine a click can
-    # take that long to arrive. At 4 Hz the Pause below has 10 s to reach the studio mid-episode.
-    app.worker.period = 0.25
+    # take far longer to arrive (once more than 10 s, while software WebGL drew the moving arm). At
+    # 1 Hz the Pause below has 43 s to reach the studio mid-episode, more than Playwright's 30 s.
+    app.worker.period = 1.0
     try:
         press(page, "Play")
         wait_until(lambda: sim.t >= 1, what="the rollout to play")
+        sent = time.monotonic()
         press(page, "Pause")
-        wait_until(lambda: not sim.playing, what="pause")
+        wait_until(lambda: not sim.playing, timeout=60, what="pause")
+        took = time.monotonic() - sent
     finally:
         app.worker.period = 1.0 / app.env.spec.control_freq
     t = sim.t
-    assert t >= 1 and sim.success_steps < app.env.spec.success_hold, f"paused at step {t}, not mid-episode"
+    assert t >= 1 and sim.success_steps < app.env.spec.success_hold, (
+        f"paused at step {t}, not mid-episode (the Pause click took {took:.1f} s to land)")
     time.sleep(0.3)
     assert sim.t == t, "pause must stop stepping"
     press(page, "Play")
