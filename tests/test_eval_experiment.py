@@ -95,7 +95,7 @@ def test_curve_evaluates_the_periodic_checkpoints_on_the_same_seeds(tmp_path):
     stamp = os.stat(tmp_path / "exp" / "eval" / "curve" / "fgo_step_0000001.json").st_mtime_ns
     again = run_smoothness(args)
     assert os.stat(tmp_path / "exp" / "eval" / "curve" / "fgo_step_0000001.json").st_mtime_ns == stamp
-    assert "curve 0 checkpoint evaluations" in again["timings_s"] and again["curve"] == res["curve"]
+    assert "eval 0 of 2 methods + 0 of 2 checkpoints" in again["timings_s"] and again["curve"] == res["curve"]
 
     # A checkpoint that is gone leaves its step out instead of failing the experiment.
     os.remove(tmp_path / "exp" / "runs" / "dp3" / "checkpoints" / "step_0000001.pt")

@@ -216,14 +216,11 @@ def curve_steps(train_steps: int) -> list[int]:
     return sorted({*range(every, train_steps, every), train_steps})
 
 
-def _checkpoint_curve(args: SmoothnessArgs, root: Path, main_evals: dict, common: dict) -> tuple[dict[str, list[dict]], int]:
-    """Success and JerkRMS of DP3 and FGO at each of :func:`curve_steps`, on the experiment's seeds.
-
-    The last step is the main evaluation (``latest.pt``); the others evaluate ``step_XXXXXXX.pt``
-    into ``eval/curve/<run>_step_XXXXXXX.json`` and are kept when the folder is run again. A step
-    whose checkpoint is missing (a run folder trained with another ``ckpt_every``) is left out and
-    named. Returns ``({label: [{"step", "episodes", success/jerk mean and std}, ...]}, evaluations run)``.
-    """
+def _curve_configs(args: SmoothnessArgs, root: Path, common: dict) -> dict[tuple[str, int], object]:
+    """``{(run, step): EvalConfig}`` of ``--curve``: DP3's and FGO's ``step_XXXXXXX.pt`` at each of
+    :func:`curve_steps` but the last (that one is the main evaluation of ``latest.pt``), into
+    ``eval/curve/<run>_step_XXXXXXX.json``. A missing checkpoint (a run folder trained with another
+    ``ckpt_every``) leaves its step out and is named."""
     from trainers.evaluate import EvalConfig
     from trainers.run_folder import RunFolder
 
@@ -238,16 +235,18 @@ def _checkpoint_curve(args: SmoothnessArgs, root: Path, main_evals: dict, common
                                         out=str(root / "eval" / "curve" / f"{run}_step_{s:07d}.json"), **common)
     if missing:
         print(f"[smoothness] --curve: no checkpoint at {', '.join(missing)}; those steps are left out")
-    done = {k: _finished_eval(Path(c.out), c) for k, c in cfgs.items()}
-    todo = [k for k, r in done.items() if r is None]
-    for k, r in zip(todo, _map(_eval_one, [cfgs[k] for k in todo], args.parallel)):
-        done[k] = r
+    return cfgs
+
+
+def _curve_points(args: SmoothnessArgs, done: dict[tuple[str, int], dict], main_evals: dict) -> dict[str, list[dict]]:
+    """``{label: [{"step", "episodes", success/jerk mean and std}, ...]}`` from the checkpoint
+    evaluations ``done`` and, at the last step, the main evaluations."""
     curve: dict[str, list[dict]] = {}
     for run, label in CURVE_RUNS.items():
         pts = [(s, done[(run, s)]) for s in curve_steps(args.train_steps)[:-1] if (run, s) in done]
         pts.append((args.train_steps, main_evals[run]))
         curve[label] = [{"step": s, "episodes": args.episodes, **_point(label, r["checkpoints"][0]["aggregate"])} for s, r in pts]
-    return curve, len(todo)
+    return curve
 
 
 def _curve_table(curve: dict[str, list[dict]]) -> str:
@@ -301,17 +300,19 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
     eval_cfgs = {key: EvalConfig(checkpoints=(ckpts[run],), baseline=baseline, out=str(root / "eval" / f"{key}.json"), **common, **over)
                  for key, _, baseline, run, over in methods}
     evals = {key: _finished_eval(Path(c.out), c) for key, c in eval_cfgs.items()}
-    # DP3 and FGO first: a run stopped during the evaluations already has the main comparison.
+    curve_cfgs = _curve_configs(args, root, common) if args.curve else {}
+    at_step = {k: _finished_eval(Path(c.out), c) for k, c in curve_cfgs.items()}
+    # One pool for all, so no core idles between the methods and the checkpoints. DP3 and FGO
+    # first: a run stopped during the evaluations already has the main comparison; then the other
+    # methods; then the checkpoints, latest first (whether success was still rising at the end).
     todo = sorted((key for key, r in evals.items() if r is None), key=lambda k: k not in ("dp3", "fgo"))
-    for key, r in zip(todo, _map(_eval_one, [eval_cfgs[k] for k in todo], args.parallel)):
-        evals[key] = r
-    _phase(f"eval {len(todo)} of {len(methods)} methods", t0, timings)
-
-    curve: dict[str, list[dict]] = {}
-    if args.curve:
-        t0 = time.perf_counter()
-        curve, n_curve = _checkpoint_curve(args, root, evals, common)
-        _phase(f"curve {n_curve} checkpoint evaluations", t0, timings)
+    todo_curve = sorted((k for k, r in at_step.items() if r is None), key=lambda k: (-k[1], k[0]))
+    jobs = [eval_cfgs[k] for k in todo] + [curve_cfgs[k] for k in todo_curve]
+    for key, r in zip([*todo, *todo_curve], _map(_eval_one, jobs, args.parallel)):
+        (evals if isinstance(key, str) else at_step)[key] = r
+    _phase(f"eval {len(todo)} of {len(methods)} methods"
+           + (f" + {len(todo_curve)} of {len(curve_cfgs)} checkpoints" if args.curve else ""), t0, timings)
+    curve = _curve_points(args, at_step, evals) if args.curve else {}
 
     rows = [results_rows(evals[key], label)[0] for key, label, *_ in methods]
     aggs = {key: evals[key]["checkpoints"][0]["aggregate"] for key, *_ in methods}
