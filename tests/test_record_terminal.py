@@ -75,7 +75,9 @@ def test_terminal_keys_move_the_target_save_and_stop(tmp_path):
     finally:
         term.close()
     with ReplayStore.open(out) as store:
-        act = store.get_episode(0)["action"]
+        ep = store.get_episode(0)
         rec = store.attrs["teleop"]["episodes"][0]
     assert rec["source"] == "keyboard" and rec["user_mark"] and rec["success"]
-    np.testing.assert_allclose(act[-1, :3] - act[0, :3], [0.04, 0.0, 0.02], atol=1e-6)
+    # From the eef position at the reset (agent_pos before the first step), not from the first
+    # action: on a loaded machine the first keys can arrive before the first step is recorded.
+    np.testing.assert_allclose(ep["action"][-1, :3] - ep["agent_pos"][0, :3], [0.04, 0.0, 0.02], atol=1e-5)

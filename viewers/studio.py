@@ -195,31 +195,31 @@ def main(argv: list[str], prog: str = "fgo-studio studio") -> int:
     setup_logging(workspace, cfg.verbose)  # before robosuite is imported (by viewers.app's imports)
     from viewers.app import StudioApp
 
-    # Before anything is built: the HTTP server answers while the scene is still being built, and
-    # a SIGINT in that window was lost when the studio had inherited SIGINT as ignored.
-    install_stop_signals()
-    print(f"{prog}: workspace {workspace} (datasets in data/, runs and jobs in runs/)", flush=True)
-    print(f"{prog}: building the {cfg.task!r} scene …", flush=True)
+    # One try from the first statement on: a SIGINT between two blocks (right after a print, say,
+    # on a loaded machine) used to escape both and end the studio with 130 instead of stopping it.
+    stop = threading.Event()
+    app = None
     try:
+        # Before anything is built: the HTTP server answers while the scene is still being built,
+        # and a SIGINT in that window was lost when the studio had inherited SIGINT as ignored.
+        install_stop_signals()
+        print(f"{prog}: workspace {workspace} (datasets in data/, runs and jobs in runs/)", flush=True)
+        print(f"{prog}: building the {cfg.task!r} scene …", flush=True)
         with quiet_stdout(not cfg.verbose):  # viser prints its banner box whatever `verbose` says
             app = StudioApp(task=cfg.task, host=cfg.host, port=cfg.port, dataset=cfg.dataset, verbose=cfg.verbose,
                             workspace=workspace)
-    except KeyboardInterrupt:
-        print(f"\n{prog}: stopped while starting", flush=True)
-        exit_watchdog(prog, workspace / "studio.log")  # threads of the half-built app must not keep it alive
-        return 0
-    stop = threading.Event()
-    try:
         where = " (all interfaces)" if cfg.host in ("0.0.0.0", "::", "") else ""
         print(f"{prog}: FGO Studio is running at {app.url}{where}. Press Ctrl-C to stop.", flush=True)
         watch_jobs(app.ctx.jobs, stop, prog)
         while True:
             time.sleep(1.0)
     except KeyboardInterrupt:
-        print(f"\n{prog}: stopping (background jobs keep running)", flush=True)
+        print(f"\n{prog}: " + ("stopped while starting" if app is None else "stopping (background jobs keep running)"), flush=True)
     finally:
         stop.set()
-        exit_watchdog(prog, workspace / "studio.log")  # covers app.close() and the interpreter's exit
-        with quiet_stdout(not cfg.verbose):
-            app.close()
+        # covers app.close() and the interpreter's exit; threads of a half-built app must not keep it alive
+        exit_watchdog(prog, workspace / "studio.log")
+        if app is not None:
+            with quiet_stdout(not cfg.verbose):
+                app.close()
     return 0
