@@ -75,10 +75,10 @@ def test_command_spectra_match_the_windows_and_the_sampled_chunks(tmp_path, caps
     # the same windows and noise, recomputed from the public pieces
     store = ReplayStore.open(data)
     ds = WindowDataset(store, ["agent_pos", "object_state"], 16, 2, 8)
+    acts = store.read("action").astype(np.float32)
     store.close()
     idx = np.unique(np.linspace(0, len(ds) - 1, 10).round().astype(int))
     items = [ds[int(i)] for i in idx]
-    acts = ds._buffers["action"]
     mean, std = acts.mean(0), acts.std(0) + 1e-8
     demos = chunk_energy(np.stack([it["action"] for it in items]), mean, std)
     np.testing.assert_allclose(result["rows"][0]["energy"], demos, atol=1e-5)

@@ -102,6 +102,7 @@ def _windows(args: SpectrumArgs, cfg) -> tuple[dict[str, np.ndarray], np.ndarray
     store = ReplayStore.open(args.dataset)
     try:
         ds = WindowDataset(store, keys, cfg.horizon, cfg.n_obs_steps, cfg.n_action_steps)
+        actions = store.read(ds.action_key).astype(np.float32)
     finally:
         store.close()
     if len(ds) == 0:
@@ -110,7 +111,6 @@ def _windows(args: SpectrumArgs, cfg) -> tuple[dict[str, np.ndarray], np.ndarray
     items = [ds[int(i)] for i in idx]
     obs = {k: np.stack([it["obs"][k] for it in items]) for k in keys}
     demos = np.stack([it["action"] for it in items])
-    actions = ds._buffers[ds.action_key]
     if actions.shape[-1] != cfg.action_dim:
         raise DatasetError(f"{args.dataset!r} has actions of {actions.shape[-1]} dimensions; the checkpoint expects {cfg.action_dim}")
     return obs, demos, actions.mean(0), actions.std(0) + 1e-8
@@ -150,13 +150,13 @@ def run_spectrum(args: SpectrumArgs) -> dict[str, Any]:
     bad = [d for d in args.dims if not 0 <= d < first.action_dim]
     if bad:
         raise ConfigError(f"--dims must be action dimensions 0..{first.action_dim - 1}, got {bad}")
-    runs = [(c, ck) for c, ck in zip(args.checkpoints, loaded)]
+    runs = list(zip(args.checkpoints, loaded))
     if args.sample_f_base is not None:
         fgo = [c for c, ck in runs if ck.config.policy == "fgo"]
         if not fgo:
             raise ConfigError(f"--sample-f-base applies to FGO checkpoints; none of {list(args.checkpoints)} is one")
         for c in fgo:
-            ck = load_checkpoint(c, map_location=device)
+            ck = load_checkpoint(c, map_location=device)  # a fresh copy: the policy holds locks, so no deepcopy
             apply_sampling_overrides([ck], {"f_base": args.sample_f_base})
             runs.append((f"{c} (f_base = {args.sample_f_base})", ck))
     obs, demos, mean, std = _windows(args, first)

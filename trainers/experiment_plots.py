@@ -16,13 +16,27 @@ from pathlib import Path
 from typing import Any, Sequence
 
 
+def _pyplot() -> Any:
+    """``matplotlib.pyplot`` on the Agg backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def _save(fig: Any, path: str | os.PathLike) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
-    os.replace(tmp, path)
-    return path
+    """Write ``fig`` as PNG to ``path`` atomically (temporary file, then rename) and close it."""
+    try:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        fig.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
+        os.replace(tmp, path)
+        return path
+    finally:
+        _pyplot().close(fig)
 
 
 def plot_tradeoff(points: Sequence[dict[str, Any]], path: str | os.PathLike, title: str) -> Path:
@@ -34,10 +48,7 @@ def plot_tradeoff(points: Sequence[dict[str, Any]], path: str | os.PathLike, tit
         path: PNG to write.
         title: figure title (task, observations, budget).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     # A legend, not labels beside the points: methods often land on top of each other.
     others = ["C2", "C4", "C5", "C6", "C7", "C8", "C9", "C1", "k"]  # never FGO's red or DP3's blue
@@ -58,18 +69,12 @@ def plot_tradeoff(points: Sequence[dict[str, Any]], path: str | os.PathLike, tit
     ax.set_ylim(-5, 105)
     ax.grid(alpha=0.3)
     ax.set_title(title, fontsize=9)
-    try:
-        return _save(fig, path)
-    finally:
-        plt.close(fig)
+    return _save(fig, path)
 
 
 def plot_val_loss(curves: dict[str, tuple[list[int], list[float]]], path: str | os.PathLike, title: str) -> Path:
     """Validation loss against training step, one line per run (``{name: (steps, losses)}``)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for name, (steps, losses) in curves.items():
@@ -81,10 +86,7 @@ def plot_val_loss(curves: dict[str, tuple[list[int], list[float]]], path: str | 
     ax.grid(alpha=0.3, which="both")
     ax.legend()
     ax.set_title(title, fontsize=9)
-    try:
-        return _save(fig, path)
-    finally:
-        plt.close(fig)
+    return _save(fig, path)
 
 
 def plot_success_vs_step(curve: dict[str, Sequence[dict[str, Any]]], path: str | os.PathLike, title: str) -> Path:
@@ -98,10 +100,7 @@ def plot_success_vs_step(curve: dict[str, Sequence[dict[str, Any]]], path: str |
         path: PNG to write.
         title: figure title (task, observations, budget).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     colours = {"FGO": "#d62728", "DP3": "#1f77b4"}
     fig, (ax_s, ax_j) = plt.subplots(1, 2, figsize=(9.6, 3.8))
@@ -123,7 +122,4 @@ def plot_success_vs_step(curve: dict[str, Sequence[dict[str, Any]]], path: str |
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(title, fontsize=9)
-    try:
-        return _save(fig, path)
-    finally:
-        plt.close(fig)
+    return _save(fig, path)
