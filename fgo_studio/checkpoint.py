@@ -21,13 +21,13 @@ import io
 import json
 import os
 import platform
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from fgo_studio.atomic import atomic_write_bytes  # also re-exported: older callers import it from here
 from fgo_studio.config import PolicyConfig
 from fgo_studio.errors import CheckpointError, ConfigError
 
@@ -42,28 +42,6 @@ def _versions() -> dict[str, str]:
 
     return {"fgo_studio": fgo_studio.__version__, "torch": str(torch.__version__),
             "diffusers": str(diffusers.__version__), "python": platform.python_version()}
-
-
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder, fsync, then rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
 
 
 def save_checkpoint(

@@ -111,7 +111,7 @@ class NetworkConfig:
 
 
 NETWORK_PRESETS: dict[str, NetworkConfig] = {
-    # Paper / DP3 sizes (FGO.md): about 259 M parameters in the U-Net.
+    # Paper / DP3 sizes (docs/method.md): about 259 M parameters in the U-Net.
     "paper": NetworkConfig(),
     # Trains in minutes on 2 CPU cores.
     "cpu-small": NetworkConfig(

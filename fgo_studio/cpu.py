@@ -27,6 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from fgo_studio.atomic import atomic_write_json
+
 CLAIM_ENV = "FGO_STUDIO_THREAD_DIR"
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
@@ -95,11 +97,8 @@ def write_claim(pid: int, threads: int, label: str = "", folder: Path | None = N
     folder = claim_dir() if folder is None else Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{pid}.json"
-    tmp = folder / f".{pid}.{os.getpid()}.tmp"
-    tmp.write_text(json.dumps({"pid": pid, "threads": int(threads), "start": _start_time(pid), "label": label,
-                               "time": time.time()}))
-    os.replace(tmp, path)
-    return path
+    return atomic_write_json(path, {"pid": pid, "threads": int(threads), "start": _start_time(pid), "label": label,
+                                    "time": time.time()})
 
 
 def other_claims(pid: int | None = None, folder: Path | None = None) -> dict[int, int]:

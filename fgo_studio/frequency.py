@@ -1,4 +1,4 @@
-"""Frequency operators along the time axis of action chunks (paper §3.1, FGO.md).
+"""Frequency operators along the time axis of action chunks (paper §3.1, docs/method.md).
 
 All operators act on arrays of shape ``(..., N, D)``: ``N`` time steps (the chunk horizon),
 ``D`` action dimensions, filtered one dimension at a time along ``N``.

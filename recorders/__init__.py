@@ -1,1 +1,1 @@
-"""recorders package of FGO Studio (see DESIGN.md)."""
+"""recorders package of FGO Studio (see docs/design.md)."""

@@ -4,6 +4,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
+# Lint for real bugs (rules in pyproject.toml) and check that imports point one way (docs/design.md).
+.venv/bin/python -m ruff check fgo_studio recorders trainers viewers tests scripts
+.venv/bin/python scripts/check_layers.py
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 .venv/bin/python -m pytest "$@"
 rc=0

@@ -112,9 +112,15 @@ def canvas_pixels(page) -> tuple[np.ndarray, bytes]:
 
 
 @contextlib.contextmanager
-def record_tab_page(tmp_path, viewport: tuple[int, int] = (640, 480), connect_timeout: float = 30) -> Iterator[tuple]:
+def record_tab_page(tmp_path, viewport: tuple[int, int] = (640, 480), connect_timeout: float = 30,
+                    max_steps: int | None = 1_000_000) -> Iterator[tuple]:
     """An in-process studio with the Simulation and Record tabs, open in headless Chromium on the
-    Record tab: yields ``(app, record_panel, page)``; closes the browser, its profile and the app."""
+    Record tab: yields ``(app, record_panel, page)``; closes the browser, its profile and the app.
+
+    ``max_steps`` is the sessions' episode step limit. The default keeps every episode from ending
+    by itself while a test types: on a loaded 2-core machine the page answers so slowly that
+    Lift's own limit (600 steps, 30 s) was reached before "Save episode", which then saved a
+    second episode (this failed both tests of ``test_record_studio.py`` in CI)."""
     from viewers.app import StudioApp
     from viewers.panels.record import RecordPanel
     from viewers.panels.simulation import SimulationPanel
@@ -128,6 +134,8 @@ def record_tab_page(tmp_path, viewport: tuple[int, int] = (640, 480), connect_ti
             wait_until(lambda: len(app.server.get_clients()) == 1, timeout=connect_timeout, what="the browser to connect")
             press(page, "Record", role="tab")
             page.get_by_role("button", name="Start recording").wait_for()
-            yield app, app.ctx.panel(RecordPanel), page
+            panel = app.ctx.panel(RecordPanel)
+            panel.max_steps = max_steps
+            yield app, panel, page
     finally:
         app.close()

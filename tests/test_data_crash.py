@@ -15,7 +15,7 @@ import numpy as np
 import zarr
 
 from fgo_studio.data.store import ReplayStore
-from _data_helpers import ATTRS, synthetic_episode
+from _data_helpers import synthetic_episode
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -21,7 +21,7 @@ from fgo_studio.data.store import ReplayStore
 from fgo_studio.sim.actions import matrix_from_rot6d
 from recorders.session import RecordingSession, SessionConfig
 from recorders.sources.pose_stream import PoseStreamConfig, PoseStreamSource
-from tests._record_helpers import lift_env, pose_msg, quat_wxyz, wait_until
+from tests._record_helpers import lift_env, pose_msg, wait_until
 
 N_MESSAGES = 10_500
 

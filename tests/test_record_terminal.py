@@ -13,7 +13,6 @@ import termios
 import time
 
 import numpy as np
-import pytest
 
 from fgo_studio.data.store import ReplayStore
 

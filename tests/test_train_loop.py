@@ -53,7 +53,7 @@ def test_resume_ends_where_uninterrupted_run_ends(dataset, tmp_path):
 
 def test_run_folder_events_and_checkpoints(dataset, tmp_path):
     reader = EventReader(tmp_path / "r" / "events.jsonl")
-    res = train(tiny(dataset, tmp_path / "r", policy="dp3"), progress=False)
+    train(tiny(dataset, tmp_path / "r", policy="dp3"), progress=False)
     evs = reader.read_new()
     kinds = [e["event"] for e in evs]
     assert kinds[0] == "status" and evs[0]["state"] == "started"

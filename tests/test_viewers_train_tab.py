@@ -113,7 +113,7 @@ def test_form_errors_come_from_the_config_checks(app, page):
     with pytest.raises(ConfigError, match="steps must be >= 1"):
         train.start_training({**train.form_config(), "dataset": str(ds), "steps": 0})
     assert {k: train.form_config()[k] for k in ("f_base", "p_base", "kfc_beta", "guidance_schedule")} == {
-        "f_base": 3, "p_base": 0.2, "kfc_beta": 0.5, "guidance_schedule": "linear"}  # FGO.md defaults in the form
+        "f_base": 3, "p_base": 0.2, "kfc_beta": 0.5, "guidance_schedule": "linear"}  # docs/method.md defaults in the form
     with pytest.raises(ConfigError, match=r"p_base must be in \[0, 1\]"):
         train.start_training({**train.form_config(), "dataset": str(ds), "p_base": 1.5})
     # through the page: the message reaches the status line

@@ -1,4 +1,4 @@
-"""trainers package of FGO Studio (see DESIGN.md): everything that runs a policy over time.
+"""trainers package of FGO Studio (see docs/design.md): everything that runs a policy over time.
 
 - ``train_config`` / ``train``: the training loop (AdamW, cosine warm-up, EMA, validation,
   atomic checkpoints, resumable data order, cancel → checkpoint → exit), DDP under torchrun

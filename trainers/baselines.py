@@ -1,4 +1,4 @@
-"""Evaluation-time baselines around any policy (FGO.md, "Baselines the paper compares against").
+"""Evaluation-time baselines around any policy (docs/method.md, "Baselines the paper compares against").
 
 A *controller* turns observation histories into the action commands executed next; the
 evaluation runner (``trainers.evaluate``) only talks to controllers:

@@ -183,7 +183,7 @@ def format_table(result: dict[str, Any]) -> str:
 
 
 def main(argv: list[str], prog: str) -> int:
-    from fgo_studio.checkpoint import atomic_write_bytes
+    from fgo_studio.atomic import atomic_write_bytes
 
     args = tyro.cli(SpectrumArgs, args=argv, prog=prog)
     result = run_spectrum(args)

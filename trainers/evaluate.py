@@ -35,6 +35,7 @@ from typing import Any, Literal
 import numpy as np
 import tyro
 
+from fgo_studio.atomic import atomic_path
 from fgo_studio.config import is_point_cloud_key
 from fgo_studio.errors import ConfigError, ObservationError
 from fgo_studio.metrics import APPROACH_STEPS, CONTROL_DT, atv, format_mean_std, jerk_rms, mean_std
@@ -56,20 +57,8 @@ control step ``chunk_steps[p] + j - chunk_offset``."""
 
 def save_rollout(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> None:
     """Write one rollout's arrays to ``path`` (.npz) atomically (temporary file, fsync, rename)."""
-    import tempfile
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, **arrays)  # a file object, so numpy does not append ".npz" to the temporary name
 
 
 def load_rollout(path: str | os.PathLike) -> dict[str, np.ndarray]:

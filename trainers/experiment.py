@@ -264,6 +264,7 @@ def _curve_table(curve: dict[str, list[dict]]) -> str:
 
 def run_smoothness(args: SmoothnessArgs) -> dict:
     """Run the whole experiment for ``args.seed``; returns the results also written to ``DIR/results.json``."""
+    from fgo_studio.atomic import atomic_write_text
     from fgo_studio.data.generate import generate_dataset
     from trainers.evaluate import EvalConfig, format_table, results_rows
     from trainers.experiment_plots import plot_success_vs_step, plot_tradeoff, plot_val_loss
@@ -346,9 +347,7 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
     results = {"args": asdict(args), "dataset": gen, "checkpoints": ckpts, "rows": rows, "points": points,
                "jerk_change_percent": jerk_change, "timings_s": timings, "timings_history": history, "val_loss": curves, "curve": curve, "evaluations": evals}
     write_json_atomic(root / "results.json", results)
-    tmp = root / ".results.md.tmp"
-    tmp.write_text(md)
-    tmp.replace(root / "results.md")
+    atomic_write_text(root / "results.md", md)
     print(header)
     print(table)
     print(f"FGO vs DP3 JerkRMS: {jerk_change:+.1f}%")
@@ -381,6 +380,7 @@ def run_seeds(args: SmoothnessArgs) -> dict:
     Per method, the per-seed means of success and JerkRMS are averaged; ± is their standard
     deviation over seeds (not over episodes).
     """
+    from fgo_studio.atomic import atomic_write_text
     from trainers.experiment_plots import plot_success_vs_step, plot_tradeoff
     from trainers.run_folder import write_json_atomic
 
@@ -411,9 +411,7 @@ def run_seeds(args: SmoothnessArgs) -> dict:
     out = {"args": asdict(args), "points": points, "curve": curve, "wall_s": wall,
            "per_seed": {str(s): r["rows"] for s, r in per_seed.items()}}
     write_json_atomic(root / "results.json", out)
-    tmp = root / ".results.md.tmp"
-    tmp.write_text(md)
-    tmp.replace(root / "results.md")
+    atomic_write_text(root / "results.md", md)
     print(md)
     return out
 

@@ -15,6 +15,8 @@ import os
 from pathlib import Path
 from typing import Any, Sequence
 
+from fgo_studio.atomic import atomic_path
+
 
 def _pyplot() -> Any:
     """``matplotlib.pyplot`` on the Agg backend (no display needed)."""
@@ -27,13 +29,11 @@ def _pyplot() -> Any:
 
 
 def _save(fig: Any, path: str | os.PathLike) -> Path:
-    """Write ``fig`` as PNG to ``path`` atomically (temporary file, then rename) and close it."""
+    """Write ``fig`` as PNG to ``path`` atomically (temporary file, fsync, rename) and close it."""
     try:
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
-        fig.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
         return path
     finally:
         _pyplot().close(fig)

@@ -18,12 +18,12 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
+from fgo_studio.atomic import atomic_write_json
 from fgo_studio.errors import FGOStudioError
 
 EVENT_KINDS = ("train", "val", "eval", "checkpoint", "status", "progress")
@@ -32,22 +32,8 @@ neither training nor evaluation (a ``generate`` job counts episodes)."""
 
 
 def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
-    """Write ``obj`` as JSON to ``path`` via a temporary file, fsync and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=2, sort_keys=True, default=_json_default)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    """Write ``obj`` as JSON (indented, sorted keys) to ``path`` atomically (:func:`fgo_studio.atomic.atomic_write_json`)."""
+    atomic_write_json(path, obj, indent=2, sort_keys=True, default=_json_default)
 
 
 def read_json(path: str | os.PathLike, what: str = "JSON file") -> Any:

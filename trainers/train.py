@@ -33,6 +33,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from fgo_studio.atomic import atomic_path
 from fgo_studio.config import PolicyConfig, is_point_cloud_key, make_policy_config
 from fgo_studio.cpu import ThreadBudget, keep_freed_memory
 from fgo_studio.errors import CheckpointError, ConfigError, DatasetError
@@ -110,17 +111,15 @@ class _LossModule(nn.Module):
 
 
 def _link_or_copy(src: Path, dst: Path) -> None:
-    """Make ``dst`` the same file as ``src`` atomically (hard link to a temp name, then rename)."""
-    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.link")
-    try:
-        if tmp.exists():
-            tmp.unlink()
-        os.link(src, tmp)
-    except OSError:
-        import shutil
+    """Make ``dst`` the same file as ``src`` atomically (hard link to a temp name, fsync, then rename)."""
+    with atomic_path(dst, suffix=".link") as tmp:
+        os.remove(tmp)  # atomic_path reserved the name; os.link needs it free
+        try:
+            os.link(src, tmp)
+        except OSError:
+            import shutil
 
-        shutil.copyfile(src, tmp)
-    os.replace(tmp, dst)
+            shutil.copyfile(src, tmp)
 
 
 def make_optimizer(params: Any, lr: float, betas: tuple[float, float], weight_decay: float) -> torch.optim.AdamW:

@@ -1,4 +1,4 @@
-"""viewers package of FGO Studio (see DESIGN.md): the browser studio.
+"""viewers package of FGO Studio (see docs/design.md): the browser studio.
 
 ``viewers.studio`` is the ``fgo-studio studio`` command; ``viewers.app.StudioApp`` owns the viser
 server, the task's MuJoCo scene (mjviser) and the panels in ``viewers.panels``; ``viewers.worker``

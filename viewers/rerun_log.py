@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
 import uuid
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
 
+from fgo_studio.atomic import atomic_path
 from fgo_studio.errors import FGOStudioError
 
 APPLICATION_ID = "fgo_studio"
@@ -73,27 +73,17 @@ def atomic_rrd(path: str | os.PathLike, blueprint: Any = None, application_id: s
     import rerun as rr
 
     path = atomic_rrd_check(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
-    try:
-        rec.save(tmp, default_blueprint=blueprint)
-        yield rec
-        rec.flush()
-        rec.disconnect()
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp made it 0600; a .rrd is an ordinary file
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(Exception):
+    with atomic_path(path) as tmp:  # fsync, rename onto ``path``; removed if anything raises
+        rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
+        try:
+            rec.save(tmp, default_blueprint=blueprint)
+            yield rec
+            rec.flush()
             rec.disconnect()
-        raise
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+        except BaseException:
+            with contextlib.suppress(Exception):
+                rec.disconnect()
+            raise
 
 
 def _strip(chunk: np.ndarray) -> np.ndarray:

@@ -26,6 +26,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from fgo_studio.atomic import atomic_write_text
 from fgo_studio.errors import DatasetError
 from fgo_studio.data.schema import SIM_STATE_KEY
 from fgo_studio.data.store import ReplayStore
@@ -330,7 +331,7 @@ def import_robosuite(
                     extra: dict[str, Any] = {}
                     if xml is not None:
                         rel = os.path.join("models", f"{name}.xml")
-                        _write_text_atomic(os.path.join(out, rel), xml)
+                        atomic_write_text(os.path.join(out, rel), xml)
                         extra["episode_models"] = {**store.attrs.get("episode_models", {}), str(i): rel}
                     meta["demos"] = [*meta["demos"], name]
                     meta["action_source"] = {**meta["action_source"], name: source}
@@ -343,11 +344,3 @@ def import_robosuite(
                 env.close()
             return {**result, "n_episodes": store.n_episodes, "new_episodes": len(todo),
                     "action_source": meta["action_source"], "model_notes": meta["model_notes"]}
-
-
-def _write_text_atomic(path: str, text: str) -> None:
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    tmp = f"{path}.{os.getpid()}.tmp"
-    with open(tmp, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, path)

@@ -23,18 +23,12 @@ import os
 import shutil
 from typing import Any, Callable
 
+from fgo_studio.atomic import atomic_write_json
 from fgo_studio.errors import DatasetError
 from fgo_studio.data.schema import LEGACY_SIM_STATE_KEY, SCHEMA_VERSION, SIM_STATE_KEY
 
 MARKER = ".migrate.json"
 TMP_DIR = ".migrate.tmp"
-
-
-def _write_json_atomic(path: str, obj: Any) -> None:
-    tmp = f"{path}.{os.getpid()}.partial"
-    with open(tmp, "w") as f:
-        json.dump(obj, f)
-    os.replace(tmp, path)
 
 
 def _link_tree(src: str, dst: str) -> None:
@@ -108,7 +102,7 @@ def migrate_dataset(path: str | os.PathLike, on_step: Callable[[str], None] | No
             raise DatasetError(f"{path!r} (schema 1) already has a key {SIM_STATE_KEY!r}; it cannot be migrated automatically")
         moves = {LEGACY_SIM_STATE_KEY: SIM_STATE_KEY} if LEGACY_SIM_STATE_KEY in keys else {}
         marker = os.path.join(path, MARKER)
-        _write_json_atomic(marker, {"from": 1, "to": SCHEMA_VERSION, "moves": moves})
+        atomic_write_json(marker, {"from": 1, "to": SCHEMA_VERSION, "moves": moves}, suffix=".partial")
         step("marked")
         data = os.path.join(path, "data")
         for old, new in moves.items():
@@ -128,7 +122,7 @@ def migrate_dataset(path: str | os.PathLike, on_step: Callable[[str], None] | No
                 new_attrs["derived_keys"] = [new if k == old else k for k in new_attrs["derived_keys"]]
         new_attrs["schema_version"] = SCHEMA_VERSION
         new_attrs["migrated_from"] = 1
-        _write_json_atomic(zattrs, new_attrs)  # the commit point
+        atomic_write_json(zattrs, new_attrs, suffix=".partial")  # the commit point
         step("committed")
         finish_pending(path)
         step("cleaned")

@@ -1,6 +1,6 @@
 """Scalar encoders for the diffusion step ``k`` and the cut-off frequency ``f``.
 
-Both are built the same way (FGO.md): a sinusoidal embedding, then ``Linear → Mish → Linear``.
+Both are built the same way (docs/method.md): a sinusoidal embedding, then ``Linear → Mish → Linear``.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Only the depth buffer is rendered and read back (no RGB), only visual geoms are drawn (no
 collision geoms, no invisible sites), and reflections, shadows and the skybox are turned off in
 this renderer's scene: on a CPU (Mesa EGL / OSMesa) those are what made
-robosuite's own camera observations slow (DESIGN.md: reflection alone ≈ 50 ms per camera).
+robosuite's own camera observations slow (docs/design.md: reflection alone ≈ 50 ms per camera).
 The simulator's model is not modified, so viewers still show reflections.
 """
 

@@ -1,6 +1,6 @@
 """Depth image → world-frame point cloud → workspace crop → farthest-point sampling.
 
-No per-frame rescaling: points keep absolute world coordinates in metres (FGO.md lists the
+No per-frame rescaling: points keep absolute world coordinates in metres (docs/method.md lists the
 camera-frame, unit-sphere-rescaled clouds of the reference code as a fault).
 """
 

@@ -44,6 +44,9 @@ class RecordPanel(Panel):
         self._last_tick: float | None = None
         self._seen_resets = -1
         self._ticks = 0
+        self.max_steps: int | None = None
+        """Step limit of an episode for the next session (None: the session's default, 3 × the
+        task's episode length); at the limit the episode is saved by itself."""
         self.input = gui.add_dropdown("Input", INPUTS, initial_value="gizmo",
                                       hint="gizmo: drag the target in the scene; keyboard: the keys below; vr: a pose stream")
         self.out = gui.add_text("Dataset", initial_value=str(Path(self.ctx.data_dir) / "teleop.zarr"),
@@ -177,7 +180,7 @@ class RecordPanel(Panel):
         source.start()
         try:
             Path(out).parent.mkdir(parents=True, exist_ok=True)
-            session = RecordingSession(self.ctx.env, source, SessionConfig(out=out, realtime=True),
+            session = RecordingSession(self.ctx.env, source, SessionConfig(out=out, realtime=True, max_steps=self.max_steps),
                                        log=lambda line: self.ctx.notify("Record", line))
         except Exception:
             source.close()
