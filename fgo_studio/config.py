@@ -137,9 +137,10 @@ class EMAConfig:
 
 @dataclass(frozen=True)
 class PolicyConfig:
-    """Everything needed to rebuild a DP3 or FGO policy (stored in every checkpoint)."""
+    """Everything needed to rebuild a policy of any registered method (stored in every checkpoint)."""
 
-    policy: Literal["dp3", "fgo"] = "fgo"
+    policy: str = "fgo"
+    """Name of the method in :mod:`fgo_studio.registry` (``"dp3"``, ``"fgo"``, ...)."""
     obs_shapes: tuple[tuple[str, tuple[int, ...]], ...] = ()
     """Per-frame shape of each observation key, e.g. (("agent_pos", (9,)), ("point_cloud_frontview", (512, 3)))."""
     action_dim: int = 10
@@ -152,12 +153,14 @@ class PolicyConfig:
     network: NetworkConfig = field(default_factory=NetworkConfig)
     scheduler: NoiseSchedulerConfig = field(default_factory=NoiseSchedulerConfig)
     guidance: FrequencyGuidance = field(default_factory=FrequencyGuidance)
-    """Used by FGO only; DP3 ignores it (its cut-off is always N)."""
+    """Read only by methods whose registry entry has ``uses_cutoff`` (FGO); the others ignore it
+    (their cut-off is always N)."""
     ema: EMAConfig = field(default_factory=EMAConfig)
 
     def __post_init__(self) -> None:
-        if self.policy not in ("dp3", "fgo"):
-            raise ConfigError(f"policy must be 'dp3' or 'fgo', got {self.policy=}")
+        from fgo_studio.registry import get_method
+
+        get_method(self.policy)  # ConfigError naming the registered methods
         if self.horizon < 1:
             raise ConfigError(f"horizon must be >= 1, got {self.horizon=}")
         if self.n_obs_steps < 1:
@@ -210,7 +213,7 @@ class PolicyConfig:
 
 
 def make_policy_config(
-    policy: Literal["dp3", "fgo"],
+    policy: str,
     obs_shapes: dict[str, tuple[int, ...]],
     action_dim: int,
     preset: str = "cpu-small",

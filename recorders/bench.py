@@ -28,12 +28,14 @@ from dataclasses import dataclass
 import numpy as np
 import tyro
 
+from fgo_studio.sim.tasks import DEFAULT_TASK
+
 
 @dataclass(frozen=True)
 class RecordBenchConfig:
     """Benchmark the recorder's latency, jitter and dropped steps over loopback."""
 
-    task: str = "lift"
+    task: str = DEFAULT_TASK
     """Task registry key."""
     duration: float = 120.0
     """Seconds recorded per phase."""

@@ -17,12 +17,14 @@ from typing import Literal
 
 import tyro
 
+from fgo_studio.sim.tasks import DEFAULT_TASK
+
 
 @dataclass(frozen=True)
 class RecordConfig:
     """Record demonstrations by hand (VR controller, terminal keyboard) or by a scripted expert."""
 
-    task: str = "lift"
+    task: str = DEFAULT_TASK
     """Task name (fgo_studio.sim.TASKS)."""
     input: Literal["vr", "keyboard", "scripted"] = "keyboard"
     """Input source: the VR pose stream (WebSocket + WebXR page), the terminal keyboard, or the task's scripted expert."""

@@ -96,7 +96,7 @@ def test_bad_input_gets_one_clear_line(tmp_path, capsys):
     data = make_synthetic_store(tmp_path / "d.zarr", n_episodes=2, T=30, seed=2)
     dp3 = _tiny_checkpoint(tmp_path, "dp3", 0)
     cases = [
-        (["--dataset", data, "--checkpoints", dp3, "--sample-f-base", "16"], "--sample-f-base applies to FGO checkpoints"),
+        (["--dataset", data, "--checkpoints", dp3, "--sample-f-base", "16"], "--sample-f-base applies to checkpoints of methods with a cut-off"),
         (["--dataset", str(tmp_path / "none.zarr"), "--checkpoints", dp3], "does not exist; expected a zarr dataset folder"),
         (["--dataset", data, "--checkpoints", dp3, "--dims", "10"], r"--dims must be action dimensions 0..9, got [10]"),
         (["--dataset", data, "--checkpoints", str(tmp_path / "missing.pt")], "missing.pt"),

@@ -123,7 +123,7 @@ def test_sampling_ablations_change_the_fgo_schedule_and_refuse_dp3():
     assert [e for *_, e in steps[1:]] == [("fine",)] * (len(steps) - 1)
     assert not torch.allclose(base.action, full.action) and not torch.allclose(base.action, fine.action)
     dp3 = tiny_policy("dp3")
-    with pytest.raises(ConfigError, match="apply to FGO checkpoints"):
+    with pytest.raises(ConfigError, match="apply to methods with a cut-off"):
         apply_sampling_overrides([SimpleNamespace(config=dp3.cfg, policy=dp3)], {"f_base": 16})
     with pytest.raises(ConfigError, match="horizon"):
         pol = tiny_policy("fgo")

@@ -188,9 +188,9 @@ CLEAN_SUCCESS = {"square": 0.90}
 @pytest.mark.slow
 @pytest.mark.parametrize("task", sorted(TASKS))
 def test_expert_success_rates(task):
-    from fgo_studio.sim.experts import EXPERTS
+    from fgo_studio.sim.experts import expert_tasks
 
-    if task not in EXPERTS:
+    if task not in expert_tasks():
         pytest.skip(f"no scripted expert for {task}")
     env = make_env(task, obs_mode="lowdim", seed=0)
     try:

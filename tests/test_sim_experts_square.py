@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 
 from fgo_studio.errors import ConfigError
-from fgo_studio.sim.experts import EXPERTS, make_expert
+from fgo_studio.sim.experts import expert_class, expert_tasks, make_expert
 from fgo_studio.sim.experts.base import wrap_angle
 from fgo_studio.sim.experts.square import HANDLE_HEADINGS, WRIST_GAIN, WRIST_LIMIT, grasp_turn, pick_turn, place_turn
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
-def test_square_is_a_regular_expert_and_the_old_flag_still_builds_it():
-    assert "square" in EXPERTS
-    assert type(make_expert("square")) is type(make_expert("square", experimental=True))
+def test_square_is_a_regular_expert_named_by_the_task_registry():
+    assert "square" in expert_tasks()
+    assert type(make_expert("square")) is expert_class("square")
     assert make_expert("square").grip == "auto"
     with pytest.raises(ConfigError, match=r"grip must be one of \['along', 'across', 'auto'\], got 'sideways'"):
         make_expert("square", grip="sideways")

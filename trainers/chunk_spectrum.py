@@ -152,10 +152,13 @@ def run_spectrum(args: SpectrumArgs) -> dict[str, Any]:
         raise ConfigError(f"--dims must be action dimensions 0..{first.action_dim - 1}, got {bad}")
     runs = list(zip(args.checkpoints, loaded))
     if args.sample_f_base is not None:
-        fgo = [c for c, ck in runs if ck.config.policy == "fgo"]
-        if not fgo:
-            raise ConfigError(f"--sample-f-base applies to FGO checkpoints; none of {list(args.checkpoints)} is one")
-        for c in fgo:
+        from fgo_studio.registry import get_method
+
+        with_cutoff = [c for c, ck in runs if get_method(ck.config.policy).uses_cutoff]
+        if not with_cutoff:
+            raise ConfigError(f"--sample-f-base applies to checkpoints of methods with a cut-off (FGO); "
+                              f"none of {list(args.checkpoints)} is one")
+        for c in with_cutoff:
             ck = load_checkpoint(c, map_location=device)  # a fresh copy: the policy holds locks, so no deepcopy
             apply_sampling_overrides([ck], {"f_base": args.sample_f_base})
             runs.append((f"{c} (f_base = {args.sample_f_base})", ck))

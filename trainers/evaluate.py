@@ -138,10 +138,15 @@ class EvalConfig:
 
 
 def apply_sampling_overrides(loaded: list, over: dict[str, Any]) -> None:
-    """Replace the guidance of every loaded FGO policy with ``over`` applied (sampling ablations)."""
+    """Replace the guidance of every loaded policy with ``over`` applied (sampling ablations); each
+    must be of a method with ``uses_cutoff`` (FGO)."""
+    from fgo_studio.registry import get_method, methods_with
+
     for ck in loaded:
-        if ck.config.policy != "fgo":
-            raise ConfigError(f"sampling overrides {sorted(over)} apply to FGO checkpoints; {ck.config.policy!r} was given")
+        if not get_method(ck.config.policy).uses_cutoff:
+            with_cutoff = ", ".join(methods_with(uses_cutoff=True))
+            raise ConfigError(f"sampling overrides {sorted(over)} apply to methods with a cut-off ({with_cutoff}); "
+                              f"{ck.config.policy!r} was given")
         if over.get("f_base", 0) > ck.config.horizon:
             raise ConfigError(f"sample_f_base must be <= the checkpoint's horizon {ck.config.horizon}, got {over['f_base']}")
         pol = ck.policy

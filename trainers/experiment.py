@@ -31,6 +31,8 @@ from typing import Literal
 
 import tyro
 
+from fgo_studio.sim.tasks import DEFAULT_TASK, registered_tasks
+
 
 @dataclass(frozen=True)
 class SmoothnessArgs:
@@ -38,8 +40,8 @@ class SmoothnessArgs:
 
     out: str = "runs/smoothness"
     """Experiment folder (data/, runs/, eval/, results.md, results.json, *.png)."""
-    task: Literal["lift", "can", "stack", "square"] = "lift"
-    """Simulation task; can and square need precision, lift does not."""
+    task: registered_tasks() = DEFAULT_TASK
+    """Simulation task (fgo_studio.sim.tasks); can and square need precision, lift does not."""
     obs: Literal["lowdim", "pointcloud"] = "lowdim"
     drop_static: bool = False
     """With --obs pointcloud: clouds without the geoms welded to the world (table, bins, the

@@ -9,15 +9,25 @@ from typing import Any, Literal
 from fgo_studio.errors import ConfigError
 
 
+def registered_methods() -> Any:
+    """``Literal[<every registered method>]`` for tyro. The annotation below is a string (``from
+    __future__ import annotations``) that tyro evaluates at each parse, so a method registered
+    before a command runs (``fgo_studio.registry.register_method``) is one of ``--policy``'s choices."""
+    from fgo_studio.registry import method_names
+
+    return Literal[method_names()]
+
+
 @dataclass(frozen=True)
 class TrainConfig:
-    """Train a DP3 or FGO policy on a dataset; writes a run folder (docs/interfaces.md)."""
+    """Train a policy of any registered method on a dataset; writes a run folder (docs/interfaces.md)."""
 
     dataset: str = ""
     """Path of the zarr dataset (made by 'fgo-studio generate')."""
     out: str = "runs/train"
     """Run folder: config.json, checkpoints/, events.jsonl, eval/."""
-    policy: Literal["fgo", "dp3"] = "fgo"
+    policy: registered_methods() = "fgo"
+    """Method to train (fgo_studio.registry)."""
     preset: Literal["cpu-small", "paper"] = "cpu-small"
     """Network size preset (fgo_studio.config.NETWORK_PRESETS)."""
     obs: Literal["auto", "lowdim", "pointcloud"] = "auto"
@@ -83,6 +93,9 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         from fgo_studio.config import FrequencyGuidance
+        from fgo_studio.registry import get_method
+
+        get_method(self.policy)  # ConfigError naming the registered methods
 
         FrequencyGuidance(**self.guidance_overrides())  # its own range checks and messages
         if self.f_base is not None and self.f_base > self.horizon:

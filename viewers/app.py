@@ -22,6 +22,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from fgo_studio.sim.tasks import DEFAULT_TASK
+
 if TYPE_CHECKING:
     from fgo_studio.sim.env import SimEnv
 
@@ -52,7 +54,7 @@ class StudioApp:
 
     def __init__(
         self,
-        task: str = "lift",
+        task: str = DEFAULT_TASK,
         host: str = "127.0.0.1",
         port: int = 8080,
         dataset: str | os.PathLike | None = None,

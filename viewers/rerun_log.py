@@ -28,6 +28,7 @@ import numpy as np
 
 from fgo_studio.atomic import atomic_path
 from fgo_studio.errors import FGOStudioError
+from fgo_studio.registry import method_color
 
 APPLICATION_ID = "fgo_studio"
 TRACE_TIMELINE = "denoise_step"
@@ -40,7 +41,6 @@ COLORS = {
     "executed": (231, 76, 60),
 }
 """RGB colour of each chunk's path (the Inspect tab uses the same)."""
-POLICY_COLORS = {"dp3": (52, 101, 164), "fgo": (204, 0, 102)}
 
 
 class RerunLogError(FGOStudioError):
@@ -167,7 +167,7 @@ def log_policy_trace(rec: Any, t: Any, dim_names: list[str]) -> None:
     exe = [_strip(t.action["x0_hat"][s][ex]) for s in range(t.n_steps)]
     rec.send_columns(f"world/{p}/x0_hat/executed", indexes=idx, columns=rr.LineStrips3D.columns(strips=exe).partition([1] * t.n_steps))
     rec.log(f"world/{p}/x0_hat/executed", rr.LineStrips3D.from_fields(colors=[COLORS["executed"]], radii=[0.004]), static=True)
-    rec.log(f"world/{p}/final", rr.LineStrips3D([_strip(t.final_action)], colors=[POLICY_COLORS[p]], radii=[0.003],
+    rec.log(f"world/{p}/final", rr.LineStrips3D([_strip(t.final_action)], colors=[method_color(p)], radii=[0.003],
                                                 labels=[f"{p.upper()} final chunk"]), static=True)
     for name, vals in (("f_t", t.cutoffs), ("omega_t", t.weights), ("timestep", t.timesteps),
                        ("energy_above_f_t", [energy_above(t.normalised["x_t"][s], t.cutoffs[s]) for s in steps])):

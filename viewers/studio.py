@@ -21,6 +21,8 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
+from fgo_studio.sim.tasks import DEFAULT_TASK
+
 log = logging.getLogger("viewers.studio")
 
 ROBOSUITE_LOGGER = "robosuite_logs"
@@ -116,7 +118,7 @@ class StudioConfig:
     """Interface to bind: 127.0.0.1 serves this machine only; 0.0.0.0 serves the network."""
     port: int = 8080
     """Port to serve on (the next free one is taken when it is busy; 0 picks any free one)."""
-    task: str = "lift"
+    task: str = DEFAULT_TASK
     """Simulation task (a key of fgo_studio.sim.TASKS)."""
     dataset: str | None = None
     """Optional zarr dataset folder to open in the Replay panel at start."""

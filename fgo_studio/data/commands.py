@@ -14,12 +14,14 @@ from typing import Literal
 
 import tyro
 
+from fgo_studio.sim.tasks import DEFAULT_TASK
+
 
 @dataclass(frozen=True)
 class GenerateConfig:
     """Record scripted-expert demonstrations into a zarr dataset (run again to resume)."""
 
-    task: str = "lift"
+    task: str = DEFAULT_TASK
     """Task name (fgo_studio.sim.TASKS) with a scripted expert: lift, stack."""
     episodes: int = 50
     """Total successful episodes the dataset should hold."""

@@ -83,21 +83,35 @@ class DiffusionPolicy(nn.Module):
         super().__init__()
         self.cfg = cfg
         shapes = cfg.obs_shape_dict
-        self.encoder = DP3Encoder(shapes, cfg.network)
-        self.unet = ConditionalUnet1D(
+        self.encoder = self.build_encoder(cfg)
+        self.unet = self.build_noise_network(cfg, self.encoder.out_dim * cfg.n_obs_steps)
+        """The noise network (the attribute keeps its historical name, so old checkpoints' weight
+        keys still load): ``(x (B, N, Da), k (B,), cond (B, C), f (B,) | None) -> (B, N, Da)``."""
+        dims = {"action": cfg.action_dim, **{k: s[-1] for k, s in shapes.items()}}
+        self.normalizer = Normalizer(dims)
+        self.train_scheduler = make_scheduler(cfg)
+        self._sample_scheduler = make_scheduler(cfg)
+        self._sample_lock = threading.Lock()
+
+    # ------------------------------------------------------------------ parts
+    def build_encoder(self, cfg: PolicyConfig) -> nn.Module:
+        """The observation encoder: ``{key: (B·To, *shape)} -> (B·To, out_dim)`` with an
+        ``out_dim`` attribute. DP3's point-cloud encoder here; a method overrides this to bring its own."""
+        return DP3Encoder(cfg.obs_shape_dict, cfg.network)
+
+    def build_noise_network(self, cfg: PolicyConfig, global_cond_dim: int) -> nn.Module:
+        """The noise network, conditioned on the ``(B, global_cond_dim)`` observation feature and,
+        when the method ``uses_cutoff``, on the cut-off. DP3's 1-D conditional U-Net here; a
+        transformer (DiT-Policy) or an MLP head overrides this in its own file."""
+        return ConditionalUnet1D(
             input_dim=cfg.action_dim,
-            global_cond_dim=self.encoder.out_dim * cfg.n_obs_steps,
+            global_cond_dim=global_cond_dim,
             down_dims=cfg.network.down_dims,
             kernel_size=cfg.network.kernel_size,
             n_groups=cfg.network.n_groups,
             step_embed_dim=cfg.network.step_embed_dim,
             use_cutoff=self.uses_cutoff,
         )
-        dims = {"action": cfg.action_dim, **{k: s[-1] for k, s in shapes.items()}}
-        self.normalizer = Normalizer(dims)
-        self.train_scheduler = make_scheduler(cfg)
-        self._sample_scheduler = make_scheduler(cfg)
-        self._sample_lock = threading.Lock()
 
     # ------------------------------------------------------------------ setup
     def set_normalizer_stats(self, stats: Mapping[str, Mapping[str, Any]]) -> None:

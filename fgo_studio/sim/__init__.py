@@ -15,7 +15,7 @@ _LAZY = {
     "SimEnv": "fgo_studio.sim.env",
     "ObservationPipeline": "fgo_studio.sim.observations",
     "make_expert": "fgo_studio.sim.experts",
-    "EXPERTS": "fgo_studio.sim.experts",
+    "expert_tasks": "fgo_studio.sim.experts",
     "HumanNoise": "fgo_studio.sim.human_noise",
     "HumanNoiseParams": "fgo_studio.sim.human_noise",
     "record_episode": "fgo_studio.sim.rollout",

@@ -14,12 +14,14 @@ import sys
 import time
 from dataclasses import dataclass
 
+from fgo_studio.sim.tasks import DEFAULT_TASK
+
 
 @dataclass(frozen=True)
 class SimBenchConfig:
     """Benchmark the simulator and the observation pipeline."""
 
-    task: str = "lift"
+    task: str = DEFAULT_TASK
     """Task registry key (see fgo_studio.sim.TASKS)."""
     steps: int = 100
     """Control steps per stepping measurement."""
@@ -81,7 +83,7 @@ def main(argv: list[str], prog: str) -> int:
     from tqdm import tqdm
 
     from fgo_studio.sim import get_task, make_env
-    from fgo_studio.sim.experts import EXPERTS, make_expert
+    from fgo_studio.sim.experts import expert_tasks, make_expert
     from fgo_studio.sim.gl import ensure_headless_gl
     from fgo_studio.sim.human_noise import HumanNoise
     from fgo_studio.sim.pointcloud import crop_to_box, farthest_point_sample
@@ -125,7 +127,7 @@ def main(argv: list[str], prog: str) -> int:
         res["robosuite_camera_obs_step_s"] = _robosuite_camera_step_s(spec, 10)
         res["robosuite_camera_obs_no_reflection_step_s"] = _robosuite_camera_step_s(spec, 10, reflections=False)
         bar.update()
-    if cfg.episodes > 0 and spec.name in EXPERTS:
+    if cfg.episodes > 0 and spec.name in expert_tasks():
         env = make_env(spec.name, obs_mode="lowdim", seed=0)
         expert = make_expert(spec.name)
         t = time.perf_counter()

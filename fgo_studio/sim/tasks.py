@@ -1,4 +1,8 @@
-"""Registry of robosuite tasks (Panda, OSC pose, 20 Hz) and their per-task metadata.
+"""The task registry: robosuite tasks (Panda, OSC pose, 20 Hz) and their per-task metadata.
+
+Adding a task is one :class:`TaskSpec` entry in :data:`TASKS` (scene, crop box, cameras, episode
+length, success hold, the paper's demonstrations per task) plus one expert file named by its
+``expert`` field; nothing else lists tasks (docs/extending.md).
 
 Importing this module does not import robosuite, so ``TASKS`` can be listed cheaply (CLI help,
 web forms). The environment itself is built by :func:`fgo_studio.sim.env.make_env`.
@@ -56,6 +60,12 @@ class TaskSpec:
     """robosuite observation keys of the objects' positions (for tests and viewers)."""
     env_kwargs: tuple[tuple[str, Any], ...] = field(default=())
     """Extra keyword arguments to ``robosuite.make``."""
+    expert: str = ""
+    """``"package.module:ClassName"`` of the task's scripted expert (imported on first use by
+    :func:`fgo_studio.sim.experts.make_expert`); empty when the task has none."""
+    demos: int = 50
+    """Demonstrations per task in the paper's protocol (its appendix table of task
+    configurations: Lift 20, Can 50, Square 40, Stack 40)."""
 
     def __post_init__(self) -> None:
         if self.n_points < 1:
@@ -99,6 +109,8 @@ TASKS: dict[str, TaskSpec] = {
         n_points=512,
         episode_length=200,
         object_keys=("cube_pos",),
+        expert="fgo_studio.sim.experts.lift:LiftExpert",
+        demos=20,
     ),
     "stack": TaskSpec(
         name="stack",
@@ -106,6 +118,8 @@ TASKS: dict[str, TaskSpec] = {
         n_points=512,
         episode_length=300,
         object_keys=("cubeA_pos", "cubeB_pos"),
+        expert="fgo_studio.sim.experts.stack:StackExpert",
+        demos=40,
     ),
     "can": TaskSpec(
         name="can",
@@ -115,6 +129,7 @@ TASKS: dict[str, TaskSpec] = {
         n_points=1024,
         episode_length=400,
         object_keys=("Can_pos",),
+        expert="fgo_studio.sim.experts.can:CanExpert",
     ),
     "square": TaskSpec(
         name="square",
@@ -124,9 +139,32 @@ TASKS: dict[str, TaskSpec] = {
         n_points=1024,
         episode_length=400,
         object_keys=("SquareNut_pos",),
+        expert="fgo_studio.sim.experts.square:SquareExpert",
+        demos=40,
     ),
 }
 DEFAULT_TASK = "lift"
+
+
+def task_names() -> tuple[str, ...]:
+    """Every registered task's name, in registration order."""
+    return tuple(TASKS)
+
+
+def register_task(spec: TaskSpec, *, replace: bool = False) -> TaskSpec:
+    """Add ``spec`` to :data:`TASKS`; a taken name raises unless ``replace``."""
+    if spec.name in TASKS and not replace and TASKS[spec.name] != spec:
+        raise ConfigError(f"task {spec.name!r} is already registered")
+    TASKS[spec.name] = spec
+    return spec
+
+
+def registered_tasks() -> Any:
+    """``Literal[<every registered task>]`` for tyro (evaluated at each parse, like
+    :func:`trainers.train_config.registered_methods`)."""
+    from typing import Literal
+
+    return Literal[task_names()]
 
 
 def get_task(name: str) -> TaskSpec:

@@ -25,6 +25,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD, method_names
 from viewers.jobs_view import JobTrack, check_in_workspace, fmt_duration
 from viewers.panels.base import Panel
 from viewers.widgets.live_plot import LivePlot
@@ -140,7 +141,8 @@ class TrainPanel(Panel):
             self.qs_estimate = gui.add_markdown("")
             self.qs_button = gui.add_button("Start Quickstart", color="green")
         with gui.add_folder("New training job"):
-            self.f_policy = gui.add_dropdown("Policy", options=("fgo", "dp3"), initial_value="fgo")
+            self.f_policy = gui.add_dropdown("Policy", options=method_names(), initial_value=DEFAULT_METHOD,
+                                             hint="Any registered method (fgo_studio.registry).")
             self.f_dataset = PathPicker(gui, "Dataset", self.ctx.data_dir, "dataset")
             self.f_obs = gui.add_dropdown("Observation", options=("lowdim", "pointcloud", "auto"), initial_value="lowdim",
                                           hint="lowdim: agent_pos + object_state (fast on a CPU); pointcloud: every point_cloud_* key.")
@@ -264,7 +266,7 @@ class TrainPanel(Panel):
             if r.kind != "generate" or r.state != "finished" or not (r.id.startswith("qs-") and r.id.endswith("-data")):
                 continue
             stamp = r.id[len("qs-") : -len("-data")]
-            todo = [p for p in ("dp3", "fgo") if f"qs-{stamp}-{p}" not in ids]
+            todo = [p for p in (DEFAULT_BASELINE, DEFAULT_METHOD) if f"qs-{stamp}-{p}" not in ids]
             if not todo:
                 continue
             spec = read_json(Path(r.run_dir) / "spec.json", "job spec")

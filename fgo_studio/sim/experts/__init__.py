@@ -17,39 +17,47 @@ Usage::
 
 from __future__ import annotations
 
+import importlib
+
 from fgo_studio.errors import ConfigError
 from fgo_studio.sim.experts.base import Phase, ScriptedExpert
 from fgo_studio.sim.experts.can import CanExpert
 from fgo_studio.sim.experts.lift import LiftExpert
 from fgo_studio.sim.experts.square import SquareExpert
 from fgo_studio.sim.experts.stack import StackExpert
-
-EXPERTS: dict[str, type[ScriptedExpert]] = {
-    "lift": LiftExpert,
-    "stack": StackExpert,
-    "can": CanExpert,
-    "square": SquareExpert,
-}
-"""Experts that pass ``tests/test_sim_env.py::test_expert_success_rates`` (slow): over 20 episodes,
-at least 95 % success with noise off (Square: 90 %) and 80 % with human noise."""
-
-EXPERIMENTAL_EXPERTS: dict[str, type[ScriptedExpert]] = {}
-"""Experts not reliable enough for ``EXPERTS``, built with ``make_expert(task, experimental=True)``
-(none at present)."""
+from fgo_studio.sim.tasks import TASKS
 
 
-def make_expert(task: str, experimental: bool = False, **kwargs) -> ScriptedExpert:
+def expert_class(task: str) -> type[ScriptedExpert] | None:
+    """The expert class the task registry names for ``task`` (``TaskSpec.expert``), or None."""
+    spec = TASKS.get(task)
+    if spec is None or not spec.expert:
+        return None
+    module, _, attr = spec.expert.partition(":")
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as e:
+        raise ConfigError(f"task {task!r}: cannot import its expert {spec.expert} ({e})") from e
+
+
+def expert_tasks() -> tuple[str, ...]:
+    """Registered tasks that name an expert. Each expert passes
+    ``tests/test_sim_env.py::test_expert_success_rates`` (slow): over 20 episodes, at least 95 %
+    success with noise off (Square: 90 %) and 80 % with human noise."""
+    return tuple(name for name, spec in TASKS.items() if spec.expert)
+
+
+def make_expert(task: str, **kwargs) -> ScriptedExpert:
     """The scripted expert of ``task``; raises ``ConfigError`` listing the tasks that have one."""
-    table = {**EXPERTS, **EXPERIMENTAL_EXPERTS} if experimental else EXPERTS
-    if task not in table:
-        hint = f" ({sorted(EXPERIMENTAL_EXPERTS)} with experimental=True)" if EXPERIMENTAL_EXPERTS else ""
-        raise ConfigError(f"no scripted expert for task {task!r}; available: {sorted(EXPERTS)}{hint}")
-    return table[task](**kwargs)
+    cls = expert_class(task)
+    if cls is None:
+        raise ConfigError(f"no scripted expert for task {task!r}; available: {', '.join(expert_tasks())}")
+    return cls(**kwargs)
 
 
 __all__ = [
-    "EXPERIMENTAL_EXPERTS",
-    "EXPERTS",
+    "expert_class",
+    "expert_tasks",
     "CanExpert",
     "LiftExpert",
     "Phase",
