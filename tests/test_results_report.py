@@ -62,7 +62,7 @@ def results_root(tmp_path, stub_experiment) -> Path:
     """``results/`` with a one-seed run (with meta.json) and a --seeds run (with its per-seed files)."""
     root = tmp_path / "results"
     one = root / "b-one-seed"
-    run_smoothness(_args(tmp_path / "exp1"))
+    run_smoothness(_args(tmp_path / "exp1", curve=True))  # no periodic checkpoints: the curve has the last step only
     one.mkdir(parents=True)
     shutil.copy(tmp_path / "exp1" / "results.json", one / "results.json")
     (one / "meta.json").write_text(json.dumps({"title": "Lift smoke", "command": "fgo-studio experiment smoothness --demos 10",
@@ -96,6 +96,7 @@ def test_tables_hold_the_numbers_of_the_results_files(results_root, tmp_path):
           f"{agg['atv']['mean']:.4f} ± {agg['atv']['std']:.4f} |"
     assert dp3 in one
     assert "| DP3 + low-pass (f=4) | 75.0 ± 43.3 (n=20) |" in one and "| FGO | 80.0 ± 40.0 (n=20) |" in one
+    assert "| training step | DP3: success (%) / JerkRMS | FGO: success (%) / JerkRMS |\n|---|---|---|\n| 800 | 60.0 / 90.95 | 80.0 / 60.95 |" in one
     rows = [ln.split(" | ")[0] for ln in one.splitlines() if ln.startswith("| ") and "(n=" in ln]
     assert rows == ["| DP3", "| DP3 + low-pass (f=4)", "| DP3 + temporal ensemble", "| FGO"]  # the experiment's order
 

@@ -15,8 +15,8 @@ from trainers.train_config import TrainConfig
 
 
 def train_main(argv: list[str], prog: str) -> int:
-    """Train a DP3 or FGO policy; under ``torchrun`` it trains with DistributedDataParallel."""
-    cfg = tyro.cli(TrainConfig, args=argv, prog=prog, description="Train a DP3 or FGO policy into a run folder.")
+    """Train a policy of any registered method; under ``torchrun`` it trains with DistributedDataParallel."""
+    cfg = tyro.cli(TrainConfig, args=argv, prog=prog, description="Train a policy of any registered method (fgo_studio.registry) into a run folder.")
     from trainers.cancel import CancelToken
     from trainers.train import train
 

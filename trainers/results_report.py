@@ -159,7 +159,8 @@ class Run:
     seeds: tuple[int, ...]
     """Training seeds: one for a one-seed run."""
     multi: bool
-    wall_s: float | None
+    wall: tuple[float, int] | None
+    """Wall seconds and the number of runs into the folder they add up (``timings_history``)."""
     curve: dict[str, list[tuple[int, float, float]]]
     """``{label: [(step, success mean, JerkRMS mean), ...]}`` of ``--curve``, else empty."""
     files: tuple[str, ...]
@@ -213,8 +214,9 @@ def _single(doc: _Doc) -> tuple[list[Method], int, dict[str, Any]]:
         w += "['checkpoints'][0]"
         agg = doc.get(ck, "aggregate", w, "the aggregates (an object)", (dict,))
         w += "['aggregate']"
-        m = Method(label, doc.stat(agg, "success_rate", w), doc.stat(agg, "jerk_rms", w), doc.stat(agg, "atv", w),
-                   seeds=tuple(doc.get(ev, "seeds", f"['evaluations'][{key!r}]", "a list of episode seeds", (list,))))
+        raw = doc.get(ev, "seeds", f"['evaluations'][{key!r}]", "a list of episode seeds", (list,))
+        seeds = tuple(int(doc.get(raw, j, f"['evaluations'][{key!r}]['seeds']", "an integer", (int,))) for j in range(len(raw)))
+        m = Method(label, doc.stat(agg, "success_rate", w), doc.stat(agg, "jerk_rms", w), doc.stat(agg, "atv", w), seeds=seeds)
         p = doc.get(points, i, "['points']", "a point", (dict,))
         if doc.num(p, "success_mean", f"['points'][{i}]") != m.success["mean"] and not math.isnan(m.success["mean"]):
             raise ConfigError(f"{_show(doc.path)}: points[{i}] ({label!r}) does not match evaluations[{key!r}]; "
@@ -291,6 +293,22 @@ def _curve(doc: _Doc, d: dict[str, Any]) -> dict[str, list[tuple[int, float, flo
     return out
 
 
+def _wall(doc: _Doc) -> tuple[float, int] | None:
+    """Seconds of all the runs into a one-seed experiment folder (the sum of their phase times) and how many runs."""
+    d = doc.data
+    if "timings_history" in d:
+        hist = doc.get(d, "timings_history", "", "a list of phase times per run", (list,))
+    elif "timings_s" in d:
+        hist = [d["timings_s"]]
+    else:
+        return None
+    total = 0.0
+    for i in range(len(hist)):
+        t = doc.get(hist, i, "['timings_history']", "an object of phase times in seconds", (dict,))
+        total += sum(doc.num(t, k, f"['timings_history'][{i}]") for k in sorted(t))
+    return total, len(hist)
+
+
 def read_run(run_dir: Path) -> Run:
     """Read one run folder (``results.json`` and the optional ``meta.json``)."""
     path = run_dir / "results.json"
@@ -300,14 +318,13 @@ def read_run(run_dir: Path) -> Run:
     files = ["results.json", *(["meta.json"] if (run_dir / "meta.json").exists() else [])]
     if "per_seed" in doc.data:
         methods, seeds, args, extra = _multi(doc, run_dir)
-        wall = doc.num(doc.data, "wall_s", "") if "wall_s" in doc.data else None
+        wall = (doc.num(doc.data, "wall_s", ""), 1) if "wall_s" in doc.data else None
         files += extra
         multi = True
     elif "evaluations" in doc.data:
         methods, seed, args = _single(doc)
         seeds = (seed,)
-        t = doc.get(doc.data, "timings_s", "", "an object of phase times in seconds", (dict,)) if "timings_s" in doc.data else None
-        wall = sum(doc.num(t, k, "['timings_s']") for k in t) if t is not None else None
+        wall = _wall(doc)
         multi = False
     else:
         raise ConfigError(f"{_show(path)}: expected the results.json of `fgo-studio experiment smoothness`: an object with "
@@ -403,8 +420,10 @@ def run_markdown(run: Run, root: Path, out: Path) -> str:
         same = len(ev) == 1
         lines.append(f"- Training seed: {s}; evaluation episodes on seeds {_seed_range(ev[0]) if same else 'per method, below'}"
                      + (" (the same for every method)" if same else ""))
-    if run.wall_s is not None:
-        lines.append(f"- Wall time: {_f(run.wall_s / 60.0, 1)} min" + (" (all seeds)" if run.multi else " (sum of the phases)"))
+    if run.wall is not None:
+        sec, n = run.wall
+        how = "all seeds" if run.multi else "the sum of its phases" if n == 1 else f"the sum of the phases of {n} runs into the folder"
+        lines.append(f"- Wall time: {_f(sec / 60.0, 1)} min ({how})")
     lines.append("- Results: " + ", ".join(f"[`{f}`]({rel}/{f})" for f in run.files))
     lines.append("")
     seeds_col = not run.multi and len({m.seeds for m in run.methods}) > 1
@@ -427,8 +446,8 @@ def run_markdown(run: Run, root: Path, out: Path) -> str:
                         "seed_<s>/results.json beside it to add it."))
     else:
         lines.append("Mean ± standard deviation over the evaluation episodes (population std); n counts episodes.")
-    lines += ["ATV in action units per control step over the first 32 executed commands; JerkRMS in rad/s³ from the joint "
-              "positions over the first 32 control steps (Δt = 1/20 s).",
+    lines += ["", "ATV in action units per control step over the first 32 executed commands; JerkRMS in rad/s³ from the joint "
+              "positions over the first 32 control steps (Δt = 1/20 s).", "",
               f"FGO vs DP3 JerkRMS: {_jerk_change(run)} %.", ""]
     if run.curve:
         labels = sorted(run.curve)

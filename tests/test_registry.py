@@ -1,0 +1,101 @@
+"""The method and task registries: an example method registered with one line shows up in the
+config, the ``train`` CLI (its choices and a real training run), checkpoints, evaluation's
+capability checks and the Train form, with no other edit; tasks come from one table."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from fgo_studio import registry
+from fgo_studio.config import PolicyConfig, make_policy_config
+from fgo_studio.errors import ConfigError
+from tests._example_method import EXAMPLE, MLPHead, MLPHeadPolicy
+
+SHAPES = {"agent_pos": (16,), "object_state": (10,)}
+
+
+@pytest.fixture
+def example():
+    registry.register_method(EXAMPLE)
+    try:
+        yield EXAMPLE.name
+    finally:
+        registry.unregister_method(EXAMPLE.name)
+
+
+def test_registry_is_torch_free_and_lists_the_builtin_methods():
+    code = ("import sys; from fgo_studio import registry; import trainers.train_config; "
+            "print(registry.method_names(), 'torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "('dp3', 'fgo') False"
+    assert registry.get_method("fgo").uses_cutoff and not registry.get_method("dp3").uses_cutoff
+    assert registry.methods_with(uses_cutoff=True) == ("fgo",)
+    assert registry.method_label("fgo") == "FGO" and registry.method_label("old_name") == "OLD_NAME"
+
+
+def test_unknown_or_malformed_methods_are_refused_with_the_registered_names():
+    with pytest.raises(ConfigError, match=r"unknown method 'nope'; registered: dp3, fgo"):
+        make_policy_config("nope", SHAPES, 10)
+    with pytest.raises(ConfigError, match="target must be 'package.module:ClassName'"):
+        registry.MethodInfo("x", "no_colon", "X", (0, 0, 0))
+    with pytest.raises(ConfigError, match="already registered"):
+        registry.register_method(registry.MethodInfo("fgo", "a.b:C", "other", (1, 2, 3)))
+    assert registry.get_method("fgo").label == "FGO"
+
+
+def test_example_method_trains_through_the_cli_and_its_checkpoint_loads(example, tmp_path):
+    import torch
+
+    from fgo_studio.checkpoint import load_checkpoint
+    from fgo_studio.cli import main
+    from trainers.evaluate import apply_sampling_overrides
+    from trainers.synthetic import make_synthetic_store
+
+    cfg = make_policy_config(example, SHAPES, 10)
+    assert PolicyConfig.from_dict(cfg.to_dict()) == cfg
+    data = make_synthetic_store(tmp_path / "ds.zarr", n_episodes=3, T=24, seed=0)
+    out = tmp_path / "run"
+    rc = main(["train", "--policy", example, "--dataset", str(data), "--out", str(out), "--steps", "3", "--batch-size", "4",
+               "--num-inference-steps", "2", "--val-every", "0", "--ckpt-every", "3", "--device", "cpu", "--threads", "1"])
+    assert rc == 0
+    ck = load_checkpoint(out / "checkpoints" / "latest.pt")
+    assert ck.config.policy == example and isinstance(ck.policy, MLPHeadPolicy) and isinstance(ck.policy.unet, MLPHead)
+    obs = {k: torch.zeros((1, 2, *s)) for k, s in ck.config.obs_shape_dict.items()}
+    act = ck.policy.eval().predict_action(obs, generator=torch.Generator().manual_seed(0)).action
+    assert act.shape == (1, 8, 10) and torch.isfinite(act).all()
+    with pytest.raises(ConfigError, match="apply to methods with a cut-off"):  # a capability check, not a name check
+        apply_sampling_overrides([ck], {"f_base": 4})
+
+
+def test_example_method_is_a_choice_of_train_help(example, capsys):
+    from fgo_studio.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    assert "mlp_head" in capsys.readouterr().out
+
+
+def test_example_method_is_in_the_train_form(example, tmp_path):
+    from viewers.app import StudioApp
+    from viewers.panels.train import TrainPanel
+
+    app = StudioApp(host="127.0.0.1", port=0, verbose=False, workspace=tmp_path / "ws", panels=[TrainPanel])
+    try:
+        assert tuple(app.ctx.panel(TrainPanel).f_policy.options) == ("dp3", "fgo", "mlp_head")
+    finally:
+        app.close()
+
+
+def test_tasks_come_from_one_table():
+    from fgo_studio.sim.experts import expert_class, expert_tasks
+    from fgo_studio.sim.experts.square import SquareExpert
+    from fgo_studio.sim.tasks import TASKS, get_task, task_names
+
+    assert task_names() == tuple(TASKS) == ("lift", "stack", "can", "square")
+    assert expert_tasks() == task_names() and expert_class("square") is SquareExpert
+    assert {n: get_task(n).demos for n in task_names()} == {"lift": 20, "stack": 40, "can": 50, "square": 40}  # paper, appendix
+    with pytest.raises(ConfigError, match="unknown task 'nope'"):
+        get_task("nope")
