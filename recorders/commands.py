@@ -109,6 +109,8 @@ def record_main(argv: list[str], prog: str = "fgo-studio record") -> int:
         session = RecordingSession(env, source, SessionConfig(
             out=cfg.out, realtime=cfg.realtime, episodes=cfg.episodes or None, max_steps=cfg.max_steps or None,
             seed=cfg.seed), log=lambda line: say(f"[record] {line}"))
+        if hasattr(source, "session_state"):  # the pose stream tells its clients what the session does
+            source.session_state = lambda: session.state
         st = source.status()
         if cfg.input == "vr":
             say(f"[record] pose stream: {source.address}")

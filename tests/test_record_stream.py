@@ -248,3 +248,24 @@ def test_tls_serves_the_page_and_the_stream_with_the_users_certificate(tmp_path)
         src.close()
     with pytest.raises(ConfigError, match="cannot load TLS certificate"):
         _source(certfile=str(key), keyfile=str(key))
+
+
+def test_hello_and_status_say_what_the_session_does(env, tmp_path):
+    """A client that connects before the scene is built hears ``starting``; once a session owns
+    the source it hears the session's own state (``recording``), in ``hello`` and in ``status``."""
+    src = _source(status_period=0.2)
+    try:
+        with connect(src.address) as ws:
+            hello = json.loads(ws.recv(timeout=5))
+            assert hello["type"] == "hello" and hello["session"] == "starting"
+            session = RecordingSession(env, src, SessionConfig(out=str(tmp_path / "d.zarr"), realtime=False))
+            src.session_state = lambda: session.state
+            try:
+                seen = []
+                wait_until(lambda: seen.append(json.loads(ws.recv(timeout=5))) or seen[-1].get("session") == "recording",
+                           timeout=10, what="a status saying recording")
+                assert seen[-1]["type"] == "status"
+            finally:
+                session.close()
+    finally:
+        src.close()

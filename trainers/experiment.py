@@ -17,7 +17,7 @@ mean ± std over seeds (``DIR/results.md``, ``DIR/success_vs_jerk.png``). ``--ba
 submits the same command as a job (``trainers.jobs``, folder under ``--jobs-root``) and returns;
 ``fgo-studio jobs list`` follows it and a resumed job continues where it stopped.
 
-The defaults are sized for a 2-core CPU with ``--obs lowdim`` (see the README for timings).
+The defaults are sized for a 2-core CPU with ``--obs lowdim`` (timings in docs/notebook/).
 """
 
 from __future__ import annotations

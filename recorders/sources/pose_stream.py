@@ -26,6 +26,7 @@ import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Callable
 from typing import Literal
 
 import numpy as np
@@ -178,6 +179,11 @@ class PoseStreamSource(Source):
         self._e0: tuple[np.ndarray, np.ndarray] | None = None
         self._controller = None
         self._controller_peer: str | None = None
+        self.session_state: Callable[[], str] = lambda: "starting"
+        """What the recording session is doing (``starting`` until its owner points this at the
+        session: ``idle``, ``recording``, ...; ``closed`` after it). Sent in ``hello`` and every
+        ``status`` message as ``session``, so a client that connects while the scene is still
+        being built knows its poses drive nothing yet."""
         self._observers = 0
         self._server = None
         self._thread: threading.Thread | None = None
@@ -277,7 +283,7 @@ class PoseStreamSource(Source):
             if role == "refused":
                 ws.close(1013, "another controller is connected; try again when it disconnects")
                 return
-            ws.send(json.dumps({"type": "hello", "role": role, "hand": self.config.hand,
+            ws.send(json.dumps({"type": "hello", "role": role, "hand": self.config.hand, "session": self._session_state(),
                                 **({"reason": "another controller is connected; you observe only"} if role == "observer" else {})}))
             bucket = TokenBucket(self.config.rate_hz, self.config.rate_burst)
             last_status = 0.0
@@ -409,8 +415,15 @@ class PoseStreamSource(Source):
     # --- for the user ----------------------------------------------------------------------------
     def _brief(self) -> dict:
         with self._lock:
-            return {"accepted": self._stats.accepted, "rejected": int(sum(self._stats.rejected.values())),
-                    "engaged": self._engaged}
+            brief = {"accepted": self._stats.accepted, "rejected": int(sum(self._stats.rejected.values())),
+                     "engaged": self._engaged}
+        return {**brief, "session": self._session_state()}
+
+    def _session_state(self) -> str:
+        try:
+            return str(self.session_state())
+        except Exception:  # noqa: BLE001 - a status line must never drop the connection
+            return "unknown"
 
     def counts(self) -> dict:
         """Message counts: ``received``, ``handled`` (fully applied), ``accepted``, ``events``, ``ignored_hand``,

@@ -182,6 +182,8 @@ class RecordPanel(Panel):
             Path(out).parent.mkdir(parents=True, exist_ok=True)
             session = RecordingSession(self.ctx.env, source, SessionConfig(out=out, realtime=True, max_steps=self.max_steps),
                                        log=lambda line: self.ctx.notify("Record", line))
+            if hasattr(source, "session_state"):  # the pose stream tells its clients what the session does
+                source.session_state = lambda: session.state
         except Exception:
             source.close()
             raise

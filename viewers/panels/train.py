@@ -38,7 +38,7 @@ REFRESH_S = 0.4
 """Seconds between two refreshes of the job list and the loss curves."""
 STATE_COLORS = {"queued": "gray", "running": "blue", "finished": "green", "failed": "red", "cancelled": "yellow"}
 
-# Measured on this project's 2-core CPU (README, "Benchmarks, CPU"): a cpu-small low-dim training
+# Measured on this project's 2-core CPU (docs/notebook/2026-12-13-benchmarks-cpu.md): a cpu-small low-dim training
 # step at batch 64 takes about 0.1 s, a noisy Lift episode with point clouds about 2.8 s to
 # generate (50 in 2.3 min), and a worker process about 15 s to start (imports, env).
 STEP_S = 0.10
