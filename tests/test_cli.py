@@ -59,3 +59,24 @@ def test_bench_sampling_bad_device_is_clear():
     if torch.cuda.is_available():
         pytest.skip("CUDA present: the error path does not apply")
     assert r.returncode == 2 and "torch.cuda.is_available() is False" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_commands_keep_robosuite_start_up_warnings_off_the_terminal(tmp_path):
+    """robosuite warns about 20 lines per environment built (controller parts a Panda lacks,
+    optional packages); ``generate`` shows none of them, ``FGO_STUDIO_VERBOSE=1`` lets them through."""
+    import os
+    import subprocess
+    import sys
+
+    def run(verbose: bool) -> str:
+        env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
+        env.pop("FGO_STUDIO_VERBOSE", None)
+        if verbose:
+            env["FGO_STUDIO_VERBOSE"] = "1"
+        r = subprocess.run([sys.executable, "-m", "fgo_studio.cli", "generate", "--task", "lift", "--episodes", "1", "--obs", "none",
+                            "--out", str(tmp_path / f"d{int(verbose)}.zarr")], capture_output=True, text=True, env=env, timeout=300)
+        assert r.returncode == 0, r.stderr[-2000:]
+        return r.stdout + r.stderr
+
+    assert "[robosuite" not in run(False)
+    assert run(True).count("[robosuite WARNING]") >= 5

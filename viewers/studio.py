@@ -63,6 +63,9 @@ def setup_logging(workspace: Path, verbose: bool) -> _ToDebugLog | None:
     for noisy in ("websockets", "asyncio", "PIL", "matplotlib", "urllib3", "httpx"):
         logging.getLogger(noisy).setLevel(logging.INFO)
     if verbose:
+        from fgo_studio.sim.env import VERBOSE_ENV
+
+        os.environ[VERBOSE_ENV] = "1"  # SimEnv lets robosuite's warnings through
         logging.getLogger(ROBOSUITE_LOGGER).propagate = False  # robosuite prints them itself
         return None
     flt = _ToDebugLog()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import io
 import logging
+import os
 
 import numpy as np
 
@@ -33,9 +34,26 @@ def osc_absolute_controller_config() -> dict:
     return cfg
 
 
+VERBOSE_ENV = "FGO_STUDIO_VERBOSE"
+"""Set to 1 (the studio's ``--verbose`` does) to let robosuite's start-up warnings through."""
+
+
+def _below_error(record: logging.LogRecord) -> bool:
+    return record.levelno >= logging.ERROR
+
+
 def _quiet_robosuite() -> None:
+    """Drop robosuite's warnings (about 20 lines per environment built: controller parts a Panda
+    lacks, optional packages) unless ``FGO_STUDIO_VERBOSE=1``. A filter, not a level: robosuite
+    sets its logger's level itself when it is imported. The studio routes them to its log file
+    with a filter of its own, installed first."""
+    if os.environ.get(VERBOSE_ENV) == "1":
+        return
     for name in ("robosuite", "robosuite_logs"):
-        logging.getLogger(name).setLevel(logging.ERROR)
+        logger = logging.getLogger(name)
+        logger.setLevel(logging.ERROR)
+        if _below_error not in logger.filters:
+            logger.addFilter(_below_error)
 
 
 class SimEnv:
