@@ -1,6 +1,7 @@
 """The method and task registries: an example method registered with one line shows up in the
 config, the ``train`` CLI (its choices and a real training run), checkpoints, evaluation's
-capability checks and the Train form, with no other edit; tasks come from one table."""
+capability checks, ``log trace --ckpt`` and the Train form, with no other edit; tasks come from
+one table."""
 
 from __future__ import annotations
 
@@ -46,7 +47,7 @@ def test_unknown_or_malformed_methods_are_refused_with_the_registered_names():
     assert registry.get_method("fgo").label == "FGO"
 
 
-def test_example_method_trains_through_the_cli_and_its_checkpoint_loads(example, tmp_path):
+def test_example_method_trains_through_the_cli_and_its_checkpoint_loads(example, tmp_path, capsys):
     import torch
 
     from fgo_studio.checkpoint import load_checkpoint
@@ -68,6 +69,20 @@ def test_example_method_trains_through_the_cli_and_its_checkpoint_loads(example,
     assert act.shape == (1, 8, 10) and torch.isfinite(act).all()
     with pytest.raises(ConfigError, match="apply to methods with a cut-off"):  # a capability check, not a name check
         apply_sampling_overrides([ck], {"f_base": 4})
+
+    # log trace: the example beside untrained DP3 and FGO, all from one x_T, read back from the .rrd
+    from tests._inspect_helpers import read_rrd
+
+    rrd_path = tmp_path / "trace.rrd"
+    ckpt = str(out / "checkpoints" / "latest.pt")
+    assert main(["log", "trace", "--ckpt", f"{example}={ckpt}", "--ckpt", "dp3=untrained", "--ckpt", "fgo=untrained",
+                 "--dataset", str(data), "--frame", "3", "--out", str(rrd_path)]) == 0
+    rrd = read_rrd(rrd_path)
+    assert {f"/world/{example}/x0_hat", f"/world/{example}/final", "/world/dp3/final", "/world/fgo/final",
+            "/trace/compare/x0_hat_distance", "/trace/compare/fgo/x0_hat_distance"} <= set(rrd)
+    capsys.readouterr()
+    assert main(["log", "trace", "--ckpt", ckpt, "--dataset", str(data), "--out", str(tmp_path / "x.rrd")]) == 2
+    assert "--ckpt takes NAME=PATH" in capsys.readouterr().err
 
 
 def test_example_method_is_a_choice_of_train_help(example, capsys):

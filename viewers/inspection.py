@@ -1,9 +1,10 @@
-"""What the Inspect tab and ``fgo-studio log trace`` both show: a DP3 and an FGO trace from the same ``x_T``.
+"""What the Inspect tab and ``fgo-studio log trace`` both show: traces of several methods from the same ``x_T``.
 
-Inputs are a :class:`PolicyPair` (two checkpoints that agree on horizon, action dimension,
-observation steps and observation keys, or freshly initialised "untrained weights"), an
-:class:`Observation` (a dataset frame or the simulator's current state) and a seed. Both
-samplers start from one ``x_T`` drawn from ``torch.Generator().manual_seed(seed)``.
+Inputs are a :class:`PolicySet` (checkpoints of any registered methods that agree on horizon,
+action dimension, observation steps and observation keys, or freshly initialised "untrained
+weights"; DP3 beside FGO by default), an :class:`Observation` (a dataset frame or the
+simulator's current state) and a seed. Every sampler starts from one ``x_T`` drawn from
+``torch.Generator().manual_seed(seed)``.
 
 :class:`PolicyTrace` keeps the four chunks of every reverse step (``x_t``, ``L_{f_base}(x_t)``,
 ``L_{f_t}(x_t)``, ``x̂_0``) in normalised units (where the sampler filters; spectra, energy above
@@ -46,43 +47,61 @@ def _field(cfg: Any, name: str) -> Any:
     return sorted(cfg.obs_shape_dict) if name == "obs_keys" else getattr(cfg, name)
 
 
-def check_compatible(dp3_cfg: Any, fgo_cfg: Any, dp3_label: str = "DP3", fgo_label: str = "FGO") -> None:
-    """Raise :class:`CheckpointError` naming the first field the two configs disagree on."""
+def check_compatible(a_cfg: Any, b_cfg: Any, a_label: str, b_label: str) -> None:
+    """Raise :class:`CheckpointError` naming the first field two policies' configs disagree on."""
     for name in COMPARED_FIELDS:
-        a, b = _field(dp3_cfg, name), _field(fgo_cfg, name)
+        a, b = _field(a_cfg, name), _field(b_cfg, name)
         if a != b:
             raise CheckpointError(
-                f"the checkpoints disagree on {name}: {dp3_label} has {a}, {fgo_label} has {b}; "
-                "pick two checkpoints trained on the same data and chunk settings")
-    shapes_a, shapes_b = dp3_cfg.obs_shape_dict, fgo_cfg.obs_shape_dict
+                f"the checkpoints disagree on {name}: {a_label} has {a}, {b_label} has {b}; "
+                "pick checkpoints trained on the same data and chunk settings")
+    shapes_a, shapes_b = a_cfg.obs_shape_dict, b_cfg.obs_shape_dict
     for k in shapes_a:
         if shapes_a[k] != shapes_b[k]:
             raise CheckpointError(f"the checkpoints disagree on the shape of observation {k!r}: "
-                                  f"{dp3_label} has {shapes_a[k]}, {fgo_label} has {shapes_b[k]}")
+                                  f"{a_label} has {shapes_a[k]}, {b_label} has {shapes_b[k]}")
 
 
 @dataclass
-class PolicyPair:
-    """A DP3 and an FGO policy that can be traced side by side."""
+class PolicySet:
+    """Policies of any registered methods that can be traced side by side, in display order (the
+    first is the reference the others are compared with; DP3 beside FGO by default).
 
-    dp3: Any
-    fgo: Any
-    dp3_label: str
-    """Checkpoint path, or "untrained weights"."""
-    fgo_label: str
+    ``policies`` maps an entry name (a method name such as ``"fgo"``, or the ``NAME`` of
+    ``log trace --ckpt NAME=PATH``) to its policy; ``labels`` to its checkpoint path or
+    ``"untrained weights"``. An entry is also an attribute: ``policies.fgo``.
+    """
+
+    policies: dict[str, Any]
+    labels: dict[str, str]
     key: tuple = ()
     """Identifies the weights (paths and modification times) for caching traces."""
 
     @property
     def cfg(self) -> Any:
-        return self.fgo.cfg
+        """The reference policy's config (all entries agree on the fields of :data:`COMPARED_FIELDS`)."""
+        return next(iter(self.policies.values())).cfg
 
     @property
-    def policies(self) -> dict[str, Any]:
-        return {"dp3": self.dp3, "fgo": self.fgo}
+    def names(self) -> tuple[str, ...]:
+        return tuple(self.policies)
 
     def label(self, name: str) -> str:
-        return self.dp3_label if name == "dp3" else self.fgo_label
+        return self.labels[name]
+
+    def method(self, name: str) -> str:
+        """The registered method of entry ``name``."""
+        return self.policies[name].cfg.policy
+
+    def __getattr__(self, name: str) -> Any:
+        policies = self.__dict__.get("policies", {})
+        if name in policies:
+            return policies[name]
+        raise AttributeError(name)
+
+
+PolicyPair = PolicySet
+"""The Inspect tab's DP3 and FGO (:func:`load_pair`): a :class:`PolicySet` of two."""
 
 
 def default_stats(obs_shapes: Mapping[str, tuple[int, ...]], action_dim: int, obs: Mapping[str, np.ndarray] | None = None,
@@ -135,43 +154,71 @@ def make_untrained(policy: str, obs_shapes: Mapping[str, tuple[int, ...]], actio
     return p.eval()
 
 
-def load_pair(dp3: str | os.PathLike | None, fgo: str | os.PathLike | None, *, obs_shapes: Mapping[str, tuple[int, ...]] | None = None,
-              action_dim: int = 10, stats: Mapping[str, Any] | None = None, preset: str = "cpu-small") -> PolicyPair:
-    """Load the two checkpoints (either may be None: freshly initialised weights stand in).
+CheckpointSpec = tuple[str, "str | os.PathLike | None", "str | None"]
+"""``(entry name, checkpoint path or None, method)``: a path names a checkpoint (its own method
+is used and, when ``method`` is given, checked); None stands for freshly initialised weights of
+``method``."""
 
-    With one checkpoint, the untrained partner copies its config and normaliser. With none,
-    ``obs_shapes`` and ``stats`` are needed. Raises :class:`CheckpointError` on a missing or
-    corrupt file, a checkpoint of the wrong policy kind, or a field the two disagree on.
+
+def load_policies(specs: list[CheckpointSpec], *, obs_shapes: Mapping[str, tuple[int, ...]] | None = None,
+                  action_dim: int = 10, stats: Mapping[str, Any] | None = None, preset: str = "cpu-small") -> PolicySet:
+    """Load every checkpoint of ``specs`` and build the untrained entries, in order.
+
+    Untrained entries copy the first loaded checkpoint's config and normaliser; with no checkpoint
+    at all, ``obs_shapes`` and ``stats`` are needed. Raises :class:`CheckpointError` on a missing
+    or corrupt file, a checkpoint of another method than the one asked for, an entry name given
+    twice, or a field an entry disagrees on with the first checkpoint.
     """
     from fgo_studio.checkpoint import load_checkpoint
+    from fgo_studio.registry import get_method, method_label
 
+    names = [n for n, _, _ in specs]
+    if not specs:
+        raise CheckpointError("give at least one checkpoint or method to trace")
+    if len(set(names)) != len(names):
+        raise CheckpointError(f"each traced entry needs its own name; got {names}")
     loaded: dict[str, Any] = {}
-    for name, path in (("dp3", dp3), ("fgo", fgo)):
+    for name, path, method in specs:
         if path is None or str(path) == "":
+            get_method(method or name)  # an untrained entry must name a registered method
             continue
         ck = load_checkpoint(path)
-        if ck.config.policy != name:
-            raise CheckpointError(f"the {name.upper()} checkpoint {path} holds a {ck.config.policy!r} policy; "
-                                  f"expected {name!r} (swap the two paths?)")
+        if method is not None and ck.config.policy != method:
+            raise CheckpointError(f"the {method_label(method)} checkpoint {path} holds a {ck.config.policy!r} policy; "
+                                  f"expected {method!r} (swap the two paths?)")
         loaded[name] = ck
-    labels = {n: str(ck.path) for n, ck in loaded.items()}
-    policies = {n: ck.policy.eval() for n, ck in loaded.items()}
-    if len(loaded) == 2:
-        check_compatible(loaded["dp3"].config, loaded["fgo"].config, f"DP3 ({dp3})", f"FGO ({fgo})")
-    elif len(loaded) == 1:
-        (have, ck), = loaded.items()
-        other = "fgo" if have == "dp3" else "dp3"
-        policies[other] = make_untrained(other, {}, 0, ck.policy.normalizer.stats(), like=ck.config)
-        labels[other] = UNTRAINED
-    else:
-        if obs_shapes is None or stats is None:
-            raise CheckpointError("without checkpoints the inspector needs observation shapes and normaliser stats "
-                                  "(pass a dataset or a task)")
-        for n in ("dp3", "fgo"):
-            policies[n] = make_untrained(n, obs_shapes, action_dim, stats, preset=preset)
-            labels[n] = UNTRAINED
-    key = tuple(_file_key(p) if p else (UNTRAINED, preset) for p in (dp3, fgo))
-    return PolicyPair(policies["dp3"], policies["fgo"], labels["dp3"], labels["fgo"], key=key)
+    if loaded:
+        (ref_name, ref), *rest = loaded.items()
+        for name, ck in rest:
+            check_compatible(ref.config, ck.config, f"{method_label(ref.config.policy)} ({ref.path})",
+                             f"{method_label(ck.config.policy)} ({ck.path})")
+    elif obs_shapes is None or stats is None:
+        raise CheckpointError("without checkpoints the inspector needs observation shapes and normaliser stats "
+                              "(pass a dataset or a task)")
+    policies: dict[str, Any] = {}
+    labels: dict[str, str] = {}
+    ref = next(iter(loaded.values()), None)
+    for name, path, method in specs:
+        if name in loaded:
+            policies[name], labels[name] = loaded[name].policy.eval(), str(loaded[name].path)
+        elif ref is not None:
+            policies[name] = make_untrained(method or name, {}, 0, ref.policy.normalizer.stats(), like=ref.config)
+            labels[name] = UNTRAINED
+        else:
+            policies[name] = make_untrained(method or name, obs_shapes, action_dim, stats, preset=preset)
+            labels[name] = UNTRAINED
+    key = tuple((name, _file_key(path) if path else (UNTRAINED, method or name, preset)) for name, path, method in specs)
+    return PolicySet(policies, labels, key=key)
+
+
+def load_pair(dp3: str | os.PathLike | None, fgo: str | os.PathLike | None, *, obs_shapes: Mapping[str, tuple[int, ...]] | None = None,
+              action_dim: int = 10, stats: Mapping[str, Any] | None = None, preset: str = "cpu-small") -> PolicySet:
+    """The default view: the baseline method beside FGO (either may be None: untrained weights);
+    :func:`load_policies` with two entries named after their methods."""
+    from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD
+
+    return load_policies([(DEFAULT_BASELINE, dp3, DEFAULT_BASELINE), (DEFAULT_METHOD, fgo, DEFAULT_METHOD)],
+                         obs_shapes=obs_shapes, action_dim=action_dim, stats=stats, preset=preset)
 
 
 # ------------------------------------------------------------------------------ observations
@@ -241,7 +288,7 @@ class PolicyTrace:
     """One policy's trace, row 0, with every chunk in both units."""
 
     name: str
-    """'dp3' or 'fgo'."""
+    """Entry name (the method's name, or the NAME of ``log trace --ckpt NAME=PATH``)."""
     label: str
     trace: Any
     """The :class:`fgo_studio.trace.DenoiseTrace`."""
@@ -289,21 +336,37 @@ class PolicyTrace:
 
 
 @dataclass
-class TracePair:
-    dp3: PolicyTrace
-    fgo: PolicyTrace
+class TraceSet:
+    """Traces of several policies from the same ``x_T`` on one observation, in display order
+    (the first is the reference). A trace is also an attribute by its entry name: ``traces.fgo``."""
+
+    traces: dict[str, PolicyTrace]
     seed: int
     observation: Observation
     x_T: np.ndarray
-    """(N, Da) the initial noise both samplers started from (normalised units)."""
+    """(N, Da) the initial noise every sampler started from (normalised units)."""
 
     @property
-    def traces(self) -> dict[str, PolicyTrace]:
-        return {"dp3": self.dp3, "fgo": self.fgo}
+    def names(self) -> tuple[str, ...]:
+        return tuple(self.traces)
+
+    @property
+    def reference(self) -> PolicyTrace:
+        return next(iter(self.traces.values()))
 
     @property
     def n_steps(self) -> int:
-        return max(self.dp3.n_steps, self.fgo.n_steps)
+        return max(t.n_steps for t in self.traces.values())
+
+    def __getattr__(self, name: str) -> Any:
+        traces = self.__dict__.get("traces", {})
+        if name in traces:
+            return traces[name]
+        raise AttributeError(name)
+
+
+TracePair = TraceSet
+"""The Inspect tab's DP3 and FGO traces: a :class:`TraceSet` of two."""
 
 
 def _policy_trace(name: str, label: str, policy: Any, trace: Any, seconds: float) -> PolicyTrace:
@@ -331,9 +394,9 @@ def initial_noise(seed: int, horizon: int, action_dim: int) -> "Any":
     return torch.randn((1, horizon, action_dim), generator=g)
 
 
-def compute_traces(pair: PolicyPair, observation: Observation, seed: int,
-                   progress: Callable[[float, str], None] | None = None) -> TracePair:
-    """Trace DP3 then FGO from the same ``x_T``; ``progress(fraction, message)`` after each."""
+def compute_traces(pair: PolicySet, observation: Observation, seed: int,
+                   progress: Callable[[float, str], None] | None = None) -> TraceSet:
+    """Trace every policy of ``pair``, in order, from the same ``x_T``; ``progress(fraction, message)`` before each."""
     import torch
 
     cfg = pair.cfg
@@ -341,7 +404,7 @@ def compute_traces(pair: PolicyPair, observation: Observation, seed: int,
     out: dict[str, PolicyTrace] = {}
     for i, (name, policy) in enumerate(pair.policies.items()):
         if progress is not None:
-            progress(i / 2, f"tracing {name.upper()}")
+            progress(i / len(pair.policies), f"tracing {name.upper()}")
         t0 = time.perf_counter()
         with torch.no_grad():
             res = policy.predict_action(observation.batch(), trace=True, initial_noise=x_T.to(policy.device),
@@ -349,7 +412,7 @@ def compute_traces(pair: PolicyPair, observation: Observation, seed: int,
         out[name] = _policy_trace(name, pair.label(name), policy, res.trace, time.perf_counter() - t0)
     if progress is not None:
         progress(1.0, "done")
-    return TracePair(out["dp3"], out["fgo"], int(seed), observation, x_T[0].numpy())
+    return TraceSet(out, int(seed), observation, x_T[0].numpy())
 
 
 # ------------------------------------------------------------------ untrained-weight inputs

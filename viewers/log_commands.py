@@ -7,7 +7,7 @@ renamed at the end), so bad input or an error leaves no partial ``.rrd`` behind.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
 import tyro
 
@@ -16,14 +16,18 @@ from fgo_studio.errors import ConfigError
 
 @dataclass(frozen=True)
 class LogTraceArgs:
-    """Trace DP3 and FGO from the same x_T on one observation and log every reverse step."""
+    """Trace checkpoints of any registered methods from the same x_T on one observation and log every reverse step."""
 
     out: str = "trace.rrd"
     """Output .rrd file."""
+    ckpt: Annotated[tuple[str, ...], tyro.conf.UseAppendAction] = ()
+    """NAME=PATH, repeated, in display order (the first is the reference): a checkpoint (.pt) of
+    any registered method under the entry name NAME; NAME=untrained gives freshly initialised
+    weights of the registered method NAME. Without --ckpt: DP3 beside FGO (--dp3 / --fgo)."""
     dp3: str | None = None
-    """DP3 checkpoint (.pt); omitted = freshly initialised ("untrained") weights."""
+    """Shorthand for --ckpt dp3=PATH (DP3 checkpoint; omitted = untrained weights)."""
     fgo: str | None = None
-    """FGO checkpoint (.pt); omitted = freshly initialised ("untrained") weights."""
+    """Shorthand for --ckpt fgo=PATH (FGO checkpoint; omitted = untrained weights)."""
     dataset: str | None = None
     """Take the observation from this dataset (with --episode and --frame)."""
     episode: int = 0
@@ -39,8 +43,33 @@ class LogTraceArgs:
     """torch CPU threads."""
 
 
+UNTRAINED_WORD = "untrained"
+
+
+def checkpoint_specs(a: LogTraceArgs) -> list[tuple[str, str | None, str | None]]:
+    """``(entry name, path or None, method or None)`` of every entry ``a`` names (see
+    :func:`viewers.inspection.load_policies`); raises ``ConfigError`` on a malformed ``--ckpt``."""
+    from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD, get_method
+
+    specs: list[tuple[str, str | None, str | None]] = []
+    for item in a.ckpt:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise ConfigError(f"--ckpt takes NAME=PATH (or NAME=untrained for a registered method), got {item!r}")
+        if path == UNTRAINED_WORD:
+            specs.append((name, None, get_method(name).name))
+        else:
+            specs.append((name, path, None))
+    if a.dp3 is not None or a.fgo is not None or not specs:
+        pair = [(DEFAULT_BASELINE, a.dp3, DEFAULT_BASELINE), (DEFAULT_METHOD, a.fgo, DEFAULT_METHOD)]
+        taken = {n for n, _, _ in specs}
+        specs = [s for s in pair if s[0] not in taken and (s[1] is not None or not specs)] + specs
+    return specs
+
+
 def trace_pair_from_args(a: LogTraceArgs):
-    """Load the policies and the observation named by ``a`` and trace both (returns a TracePair)."""
+    """Load the policies and the observation named by ``a`` and trace them all from one x_T
+    (returns a :class:`~viewers.inspection.TraceSet`)."""
     import torch
 
     from fgo_studio.config import is_point_cloud_key
@@ -54,7 +83,8 @@ def trace_pair_from_args(a: LogTraceArgs):
     try:
         shapes = stats = None
         action_dim = 10
-        if a.dp3 is None and a.fgo is None:
+        specs = checkpoint_specs(a)
+        if all(path is None for _, path, _ in specs):
             if a.dataset is not None:
                 shapes, stats, action_dim = ins.untrained_inputs_from_dataset(a.dataset)
             else:
@@ -63,7 +93,7 @@ def trace_pair_from_args(a: LogTraceArgs):
                 env = make_env(a.task, obs_mode="lowdim", seed=a.sim_seed)
                 env.reset(seed=a.sim_seed)
                 shapes, stats, action_dim = ins.untrained_inputs_from_env(env)
-        pair = ins.load_pair(a.dp3, a.fgo, obs_shapes=shapes, action_dim=action_dim, stats=stats, preset=a.preset)
+        pair = ins.load_policies(specs, obs_shapes=shapes, action_dim=action_dim, stats=stats, preset=a.preset)
         keys = list(pair.cfg.obs_shape_dict)
         if a.dataset is not None:
             obs = ins.observation_from_dataset(a.dataset, a.episode, a.frame, keys, pair.cfg.n_obs_steps)
@@ -88,9 +118,9 @@ def trace_main(argv: list[str], prog: str) -> int:
     atomic_rrd_check(a.out)  # a bad --out fails before minutes of work
     pair = trace_pair_from_args(a)
     path = write_trace_rrd(a.out, pair)
-    d, f = pair.dp3, pair.fgo
-    print(f"wrote {path}: {d.n_steps} DP3 and {f.n_steps} FGO reverse steps ({d.n_network_evaluations} / "
-          f"{f.n_network_evaluations} network evaluations, {d.seconds:.2f} / {f.seconds:.2f} s); open it with: rerun {path}")
+    ts = list(pair.traces.values())
+    print(f"wrote {path}: " + ", ".join(f"{t.name.upper()} {t.n_steps} reverse steps ({t.n_network_evaluations} network evaluations, "
+                                        f"{t.seconds:.2f} s)" for t in ts) + f"; open it with: rerun {path}")
     return 0
 
 

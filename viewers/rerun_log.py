@@ -92,8 +92,9 @@ def _strip(chunk: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------- blueprint
-def trace_blueprint(dim_names: list[str]) -> Any:
-    """A default layout like the Inspect tab: paths, per-policy spectra, x̂0 per dimension, schedules."""
+def trace_blueprint(dim_names: list[str], names: tuple[str, ...] = ("dp3", "fgo")) -> Any:
+    """A default layout like the Inspect tab: paths, per-policy spectra, x̂0 per dimension,
+    schedules; one column per traced entry ``names`` (the first is the reference)."""
     import rerun.blueprint as rrb
 
     def side(p: str) -> Any:
@@ -105,18 +106,19 @@ def trace_blueprint(dim_names: list[str]) -> Any:
             name=p.upper(),
         )
 
+    ref = names[0].upper()
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
                 rrb.Spatial3DView(origin="world", name="chunks (world frame)"),
-                rrb.TimeSeriesView(contents=["trace/fgo/f_t", "trace/dp3/f_t"], name="f_t"),
-                rrb.TimeSeriesView(contents=["trace/fgo/omega_t", "trace/compare/**"], name="ω_t and ‖x̂0 FGO − DP3‖"),
+                rrb.TimeSeriesView(contents=[f"trace/{p}/f_t" for p in reversed(names)], name="f_t"),
+                rrb.TimeSeriesView(contents=[*(f"trace/{p}/omega_t" for p in names[1:]), "trace/compare/**"],
+                                   name=f"ω_t and ‖x̂0 − {ref}‖"),
                 rrb.TextDocumentView(origin="trace/summary", name="summary"),
                 row_shares=[3, 1, 1, 1],
             ),
-            side("dp3"),
-            side("fgo"),
-            column_shares=[2, 1, 1],
+            *(side(p) for p in names),
+            column_shares=[2, *([1] * len(names))],
         ),
         rrb.TimePanel(timeline=TRACE_TIMELINE, expanded=True),
         collapse_panels=False,
@@ -125,20 +127,26 @@ def trace_blueprint(dim_names: list[str]) -> Any:
 
 # ----------------------------------------------------------------------------------- trace
 def summary_markdown(pair: Any) -> str:
-    """The trace's inputs and numbers as Markdown (the .rrd's ``trace/summary``)."""
+    """The trace's inputs and numbers as Markdown (the .rrd's ``trace/summary``), a column per entry."""
     from viewers.chunk_views import chunk_distance, chunk_metrics
 
+    ts = list(pair.traces.values())
+    ms = [chunk_metrics(t.final_action) for t in ts]
+
+    def row(name: str, cells) -> str:
+        return f"| {name} | " + " | ".join(str(c) for c in cells) + " |"
+
     lines = [f"**observation** {pair.observation.label} · **seed** {pair.seed}", "",
-             "| | DP3 | FGO |", "|---|---|---|"]
-    d, f = pair.dp3, pair.fgo
-    md, mf = chunk_metrics(d.final_action), chunk_metrics(f.final_action)
-    lines += [f"| weights | {d.label} | {f.label} |",
-              f"| reverse steps | {d.n_steps} | {f.n_steps} |",
-              f"| network evaluations | {d.n_network_evaluations} | {f.n_network_evaluations} |",
-              f"| trace time (s) | {d.seconds:.3f} | {f.seconds:.3f} |",
-              f"| ATV of final chunk | {md['atv']:.5f} | {mf['atv']:.5f} |",
-              f"| JerkRMS of final chunk positions (m/s³) | {md['jerk_rms']:.3f} | {mf['jerk_rms']:.3f} |",
-              "", f"‖x̂0 FGO − DP3‖ (final, action units) = {chunk_distance(f.final_action, d.final_action):.5f}"]
+             row("", [t.name.upper() for t in ts]), "|---" * (len(ts) + 1) + "|",
+             row("weights", [t.label for t in ts]),
+             row("reverse steps", [t.n_steps for t in ts]),
+             row("network evaluations", [t.n_network_evaluations for t in ts]),
+             row("trace time (s)", [f"{t.seconds:.3f}" for t in ts]),
+             row("ATV of final chunk", [f"{m['atv']:.5f}" for m in ms]),
+             row("JerkRMS of final chunk positions (m/s³)", [f"{m['jerk_rms']:.3f}" for m in ms]), ""]
+    ref = ts[0]
+    lines += [f"‖x̂0 {t.name.upper()} − {ref.name.upper()}‖ (final, action units) = {chunk_distance(t.final_action, ref.final_action):.5f}"
+              for t in ts[1:]]
     return "\n".join(lines)
 
 
@@ -167,7 +175,7 @@ def log_policy_trace(rec: Any, t: Any, dim_names: list[str]) -> None:
     exe = [_strip(t.action["x0_hat"][s][ex]) for s in range(t.n_steps)]
     rec.send_columns(f"world/{p}/x0_hat/executed", indexes=idx, columns=rr.LineStrips3D.columns(strips=exe).partition([1] * t.n_steps))
     rec.log(f"world/{p}/x0_hat/executed", rr.LineStrips3D.from_fields(colors=[COLORS["executed"]], radii=[0.004]), static=True)
-    rec.log(f"world/{p}/final", rr.LineStrips3D([_strip(t.final_action)], colors=[method_color(p)], radii=[0.003],
+    rec.log(f"world/{p}/final", rr.LineStrips3D([_strip(t.final_action)], colors=[method_color(t.config.policy if t.config is not None else p)], radii=[0.003],
                                                 labels=[f"{p.upper()} final chunk"]), static=True)
     for name, vals in (("f_t", t.cutoffs), ("omega_t", t.weights), ("timestep", t.timesteps),
                        ("energy_above_f_t", [energy_above(t.normalised["x_t"][s], t.cutoffs[s]) for s in steps])):
@@ -183,34 +191,45 @@ def log_policy_trace(rec: Any, t: Any, dim_names: list[str]) -> None:
                 rec.log(f"trace/{p}/haar/{c}/{band}", rr.BarChart(coeff))
 
 
+def compare_entity(index: int, name: str) -> str:
+    """Entity of ``‖x̂0 − x̂0 of the reference‖`` per step for the trace at ``index`` ≥ 1: the
+    first compared trace keeps the historical ``trace/compare/x0_hat_distance`` (FGO against
+    DP3 by default), later ones get ``trace/compare/<name>/x0_hat_distance``."""
+    return "trace/compare/x0_hat_distance" if index == 1 else f"trace/compare/{name}/x0_hat_distance"
+
+
 def log_trace_pair(rec: Any, pair: Any, dim_names: list[str] | None = None) -> None:
-    """Log a :class:`~viewers.inspection.TracePair` (both policies, comparison, summary) to ``rec``."""
+    """Log a :class:`~viewers.inspection.TraceSet` (every trace, the comparisons with the first, the summary) to ``rec``."""
     import rerun as rr
 
     from viewers.inspection import action_dim_names
 
-    dims = dim_names or action_dim_names(pair.fgo.final_action.shape[1])
+    traces = list(pair.traces.values())
+    ref = traces[0]
+    dims = dim_names or action_dim_names(ref.final_action.shape[1])
     rec.reset_time()
     obs = pair.observation
     if obs.eef_pos is not None:
         rec.log("world/observation/eef", rr.Points3D([np.asarray(obs.eef_pos, np.float32)], radii=[0.01], colors=[(20, 20, 20)],
                                                      labels=["end effector"]), static=True)
-    for t in (pair.dp3, pair.fgo):
+    for t in traces:
         log_policy_trace(rec, t, dims)
     rec.reset_time()
-    m = min(pair.dp3.n_steps, pair.fgo.n_steps)
-    dist = [float(np.linalg.norm(pair.fgo.action["x0_hat"][s] - pair.dp3.action["x0_hat"][s])) for s in range(m)]
-    rec.send_columns("trace/compare/x0_hat_distance", indexes=[rr.TimeColumn(TRACE_TIMELINE, sequence=np.arange(m))],
-                     columns=rr.Scalars.columns(scalars=np.asarray(dist)))
+    for i, t in enumerate(traces[1:], start=1):
+        m = min(ref.n_steps, t.n_steps)
+        dist = [float(np.linalg.norm(t.action["x0_hat"][s] - ref.action["x0_hat"][s])) for s in range(m)]
+        rec.send_columns(compare_entity(i, t.name), indexes=[rr.TimeColumn(TRACE_TIMELINE, sequence=np.arange(m))],
+                         columns=rr.Scalars.columns(scalars=np.asarray(dist)))
     rec.log("trace/x_T", rr.Tensor(pair.x_T.astype(np.float32), dim_names=["chunk", "dim"]), static=True)
     rec.log("trace/summary", rr.TextDocument(summary_markdown(pair), media_type=rr.MediaType.MARKDOWN), static=True)
 
 
 def write_trace_rrd(path: str | os.PathLike, pair: Any) -> Path:
-    """Write ``pair`` to ``path`` atomically with the default trace blueprint; returns the path."""
+    """Write ``pair`` (a :class:`~viewers.inspection.TraceSet`) to ``path`` atomically with the
+    default trace blueprint; returns the path."""
     from viewers.inspection import action_dim_names
 
-    dims = action_dim_names(pair.fgo.final_action.shape[1])
-    with atomic_rrd(path, blueprint=trace_blueprint(dims)) as rec:
+    dims = action_dim_names(pair.reference.final_action.shape[1])
+    with atomic_rrd(path, blueprint=trace_blueprint(dims, pair.names)) as rec:
         log_trace_pair(rec, pair, dims)
     return Path(path)
