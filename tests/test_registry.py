@@ -114,3 +114,28 @@ def test_tasks_come_from_one_table():
     assert {n: get_task(n).demos for n in task_names()} == {"lift": 20, "stack": 40, "can": 50, "square": 40}  # paper, appendix
     with pytest.raises(ConfigError, match="unknown task 'nope'"):
         get_task("nope")
+
+
+def test_example_method_is_an_experiment_method_and_smoothers_wrap_any_method(example):
+    import tyro
+
+    from trainers.experiment import SmoothnessArgs, _method_evals, train_runs
+
+    args = tyro.cli(SmoothnessArgs, args=["--methods", "dp3", example, "fgo", "--smoothed", example, "--lowpass", "4",
+                                          "--ablations", "cosine", "no_kfc"])
+    table = [(key, label, baseline, run) for key, label, baseline, run, _ in _method_evals(args)]
+    assert table == [
+        ("dp3", "DP3", "none", "dp3"),
+        (example, "MLP head", "none", example),
+        (f"{example}_lowpass4", "MLP head + low-pass (f=4)", "lowpass4", example),
+        (f"{example}_ensemble", "MLP head + temporal ensemble", "ensemble", example),
+        ("fgo", "FGO", "none", "fgo"),
+        ("fgo_cosine", "FGO, cosine schedule", "none", "fgo"),
+        ("fgo_no_kfc", "FGO, no KFC (β = 0)", "none", "fgo_no_kfc"),
+    ]
+    assert train_runs(args) == {"dp3": ("dp3", {}), example: (example, {}), "fgo": ("fgo", {}),
+                                "fgo_no_kfc": ("fgo", {"kfc_beta": 0.0})}
+    with pytest.raises(ConfigError, match="--smoothed methods must be among --methods"):
+        SmoothnessArgs(methods=("fgo",), smoothed=("dp3",))
+    with pytest.raises(ConfigError, match="--ablations need a method with a cut-off"):
+        SmoothnessArgs(methods=("dp3", example), smoothed=(), ablations=("cosine",))

@@ -1,13 +1,15 @@
-"""``fgo-studio experiment smoothness``: DP3 vs FGO against post-hoc smoothing, on one task.
+"""``fgo-studio experiment smoothness``: registered methods (DP3 vs FGO by default) against post-hoc smoothing, on one task.
 
 Steps, each resumable (running the command again on the same ``--out`` continues where it
 stopped: the dataset resumes, trainings resume from ``latest.pt``, finished evaluations are kept):
 
 1. generate ``--demos`` demonstrations of ``--task`` with the scripted expert and the
    human-likeness noise model (``fgo_studio.data.generate.generate_dataset``) into ``DIR/data/``;
-2. train DP3 and FGO with the same preset, budget, batch and seed into ``DIR/runs/{dp3,fgo}``;
-3. evaluate DP3, FGO, DP3 + post-hoc low-pass at every cut-off of ``--lowpass`` and DP3 + temporal
-   ensembling on the same ``--episodes`` seeds (latest checkpoint, EMA weights) into ``DIR/eval/``;
+2. train every ``--methods`` entry (DP3 and FGO by default) with the same preset, budget, batch
+   and seed into ``DIR/runs/<method>``;
+3. evaluate every method, and each ``--smoothed`` method (DP3 by default) + post-hoc low-pass at
+   every cut-off of ``--lowpass`` and + temporal ensembling, on the same ``--episodes`` seeds
+   (latest checkpoint, EMA weights) into ``DIR/eval/``;
 4. print the paper-style table (success rate, ATV, JerkRMS, latency), write it to
    ``DIR/results.md`` / ``DIR/results.json``, and draw ``DIR/success_vs_jerk.png`` (the
    trade-off: success against JerkRMS per method) and ``DIR/val_loss.png`` (convergence).
@@ -31,12 +33,14 @@ from typing import Literal
 
 import tyro
 
+from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD
 from fgo_studio.sim.tasks import DEFAULT_TASK, registered_tasks
+from trainers.train_config import registered_methods
 
 
 @dataclass(frozen=True)
 class SmoothnessArgs:
-    """Train DP3 and FGO on noisy demonstrations and compare success and smoothness with post-hoc smoothing."""
+    """Train registered methods (DP3 and FGO by default) on noisy demonstrations and compare success and smoothness with post-hoc smoothing."""
 
     out: str = "runs/smoothness"
     """Experiment folder (data/, runs/, eval/, results.md, results.json, *.png)."""
@@ -59,16 +63,22 @@ class SmoothnessArgs:
     """Seed of the demonstrations, of both trainings and of the evaluation episodes."""
     seeds: tuple[int, ...] = ()
     """Run once per seed (under DIR/seed_<s>) and report the mean ± std over seeds; overrides --seed."""
+    methods: tuple[registered_methods(), ...] = (DEFAULT_BASELINE, DEFAULT_METHOD)
+    """Registered methods to train and evaluate (fgo_studio.registry), in table order; the first is
+    the reference every JerkRMS change is measured against."""
+    smoothed: tuple[registered_methods(), ...] = (DEFAULT_BASELINE,)
+    """Methods whose chunks the post-hoc smoothers (--lowpass, --ensemble) wrap; each must be in --methods."""
     lowpass: tuple[int, ...] = (2, 4, 8)
-    """Cut-offs of the post-hoc low-pass baselines applied to DP3's chunks (one evaluation each)."""
+    """Cut-offs of the post-hoc low-pass baselines applied to the --smoothed methods' chunks (one evaluation each)."""
     ensemble: bool = True
-    """Also evaluate DP3 with ACT-style temporal ensembling."""
+    """Also evaluate the --smoothed methods with ACT-style temporal ensembling."""
     curve: bool = False
-    """Also evaluate DP3 and FGO at their periodic checkpoints (every train_steps // 4 steps) on the
+    """Also evaluate every method at its periodic checkpoints (every train_steps // 4 steps) on the
     same seeds: success and JerkRMS against training step (success_vs_step.png and a table in
     results.md), to tell whether success has stopped rising at this budget."""
     ablations: tuple[Literal["cosine", "omega1", "full_band", "p_base0", "no_kfc"], ...] = ()
-    """FGO ablations, each evaluated on the same seeds. Sampling ablations reuse FGO's checkpoint:
+    """Ablations of the first listed method with a cut-off (``uses_cutoff``: FGO), each evaluated
+    on the same seeds. Sampling ablations reuse FGO's checkpoint:
     cosine (cosine f_t/ω_t schedule), omega1 (constant ω = 1: the fine branch only, f_t still ramping),
     full_band (f_base = N: f_t = N at every step, FGO's network sampled like DP3). Training ablations
     train one more FGO each with the same budget: p_base0 (p_base = 0), no_kfc (KFC β = 0)."""
@@ -96,8 +106,21 @@ class SmoothnessArgs:
             raise ConfigError(f"every --lowpass cut-off must be an integer >= 1, got {self.lowpass}")
         if len(set(self.seeds)) != len(self.seeds):
             raise ConfigError(f"--seeds must not repeat a seed, got {self.seeds}")
+        if not self.methods or len(set(self.methods)) != len(self.methods):
+            raise ConfigError(f"--methods must name at least one method, each once, got {self.methods}")
+        if missing := [m for m in self.smoothed if m not in self.methods]:
+            raise ConfigError(f"--smoothed methods must be among --methods {list(self.methods)}, got {missing}")
+        if self.ablations and ablated_method(self.methods) is None:
+            raise ConfigError(f"--ablations need a method with a cut-off (FGO) in --methods, got {list(self.methods)}")
         if self.drop_static and self.obs != "pointcloud":
             raise ConfigError(f"--drop-static changes point clouds; it needs --obs pointcloud, got --obs {self.obs}")
+
+
+def ablated_method(methods: tuple[str, ...]) -> str | None:
+    """The method the FGO ablations apply to: the first of ``methods`` with ``uses_cutoff``."""
+    from fgo_studio.registry import get_method
+
+    return next((m for m in methods if get_method(m).uses_cutoff), None)
 
 
 def _phase(name: str, t0: float, timings: dict[str, float]) -> None:
@@ -147,31 +170,49 @@ def _map(fn, items: list, parallel: int) -> list:
         return list(pool.map(fn, items))
 
 
-TRAIN_ABLATIONS = {"p_base0": ("FGO, p_base = 0", {"p_base": 0.0}), "no_kfc": ("FGO, no KFC (β = 0)", {"kfc_beta": 0.0})}
+TRAIN_ABLATIONS = {"p_base0": ("p_base = 0", {"p_base": 0.0}), "no_kfc": ("no KFC (β = 0)", {"kfc_beta": 0.0})}
+"""Training ablations: label suffix and TrainConfig overrides (one more training each)."""
 """Training ablations: label and TrainConfig overrides of the extra FGO run ``runs/fgo_<name>``."""
 
 
 def _sampling_ablations(horizon: int) -> dict[str, tuple[str, dict]]:
-    """Sampling ablations of FGO's checkpoint: label and EvalConfig overrides."""
-    return {"cosine": ("FGO, cosine schedule", {"sample_schedule": "cosine"}),
-            "omega1": ("FGO, constant ω = 1 (fine branch only)", {"sample_schedule": "constant", "sample_weight": 1.0}),
-            "full_band": (f"FGO, f_base = N = {horizon} (sampled like DP3)", {"sample_f_base": horizon})}
+    """Sampling ablations of the ablated method's checkpoint: label suffix and EvalConfig overrides."""
+    return {"cosine": ("cosine schedule", {"sample_schedule": "cosine"}),
+            "omega1": ("constant ω = 1 (fine branch only)", {"sample_schedule": "constant", "sample_weight": 1.0}),
+            "full_band": (f"f_base = N = {horizon} (sampled like DP3)", {"sample_f_base": horizon})}
+
+
+def train_runs(args: SmoothnessArgs) -> dict[str, tuple[str, dict]]:
+    """``{run name: (method, TrainConfig overrides)}``: every method, then the training ablations
+    (``<method>_<ablation>``) of :func:`ablated_method`."""
+    runs = {m: (m, {}) for m in args.methods}
+    ab = ablated_method(args.methods)
+    runs.update({f"{ab}_{a}": (ab, TRAIN_ABLATIONS[a][1]) for a in args.ablations if a in TRAIN_ABLATIONS})
+    return runs
 
 
 def _method_evals(args: SmoothnessArgs, horizon: int = 16) -> list[tuple[str, str, str, str, dict]]:
     """``(key, label, baseline, run, eval overrides)`` of every evaluation, in table order; ``run``
-    names the trained policy (``runs/<run>``)."""
-    out = [("dp3", "DP3", "none", "dp3", {})]
-    out += [(f"dp3_lowpass{f}", f"DP3 + low-pass (f={f})", f"lowpass{f}", "dp3", {}) for f in sorted(args.lowpass)]
-    if args.ensemble:
-        out.append(("dp3_ensemble", "DP3 + temporal ensemble", "ensemble", "dp3", {}))
-    out.append(("fgo", "FGO", "none", "fgo", {}))
+    names the trained policy (``runs/<run>``). With the defaults: DP3, its post-hoc smoothers, FGO,
+    FGO's ablations (the keys and labels of the earlier, DP3/FGO-only experiment)."""
+    from fgo_studio.registry import method_label
+
+    out = []
+    ab = ablated_method(args.methods)
     sampling = _sampling_ablations(horizon)
-    for name in args.ablations:
-        if name in sampling:
-            out.append((f"fgo_{name}", sampling[name][0], "none", "fgo", sampling[name][1]))
-        else:
-            out.append((f"fgo_{name}", TRAIN_ABLATIONS[name][0], "none", f"fgo_{name}", {}))
+    for m in args.methods:
+        label = method_label(m)
+        out.append((m, label, "none", m, {}))
+        if m in args.smoothed:
+            out += [(f"{m}_lowpass{f}", f"{label} + low-pass (f={f})", f"lowpass{f}", m, {}) for f in sorted(args.lowpass)]
+            if args.ensemble:
+                out.append((f"{m}_ensemble", f"{label} + temporal ensemble", "ensemble", m, {}))
+        if m == ab:
+            for name in args.ablations:
+                if name in sampling:
+                    out.append((f"{m}_{name}", f"{label}, {sampling[name][0]}", "none", m, sampling[name][1]))
+                else:
+                    out.append((f"{m}_{name}", f"{label}, {TRAIN_ABLATIONS[name][0]}", "none", f"{m}_{name}", {}))
     return out
 
 
@@ -198,6 +239,12 @@ def _point(label: str, agg: dict) -> dict:
             "jerk_mean": agg["jerk_rms"]["mean"], "jerk_std": agg["jerk_rms"]["std"]}
 
 
+def jerk_changes(methods: tuple[str, ...], aggs: dict[str, dict]) -> dict[str, float]:
+    """``{method: 100 · (JerkRMS − reference's) / reference's}`` with the first method as reference."""
+    ref = aggs[methods[0]]["jerk_rms"]["mean"]
+    return {m: (100.0 * (aggs[m]["jerk_rms"]["mean"] - ref) / ref if ref else float("nan")) for m in methods}
+
+
 def _val_curves(root: Path, names: list[str]) -> dict[str, tuple[list[int], list[float]]]:
     from trainers.run_folder import read_events
 
@@ -208,8 +255,11 @@ def _val_curves(root: Path, names: list[str]) -> dict[str, tuple[list[int], list
     return curves
 
 
-CURVE_RUNS = {"dp3": "DP3", "fgo": "FGO"}
-"""Policies whose periodic checkpoints ``--curve`` evaluates: run name and label."""
+def curve_runs(args: SmoothnessArgs) -> dict[str, str]:
+    """Runs whose periodic checkpoints ``--curve`` evaluates (every method): run name and label."""
+    from fgo_studio.registry import method_label
+
+    return {m: method_label(m) for m in args.methods}
 
 
 def curve_steps(train_steps: int) -> list[int]:
@@ -227,7 +277,7 @@ def _curve_configs(args: SmoothnessArgs, root: Path, common: dict) -> dict[tuple
     from trainers.run_folder import RunFolder
 
     cfgs, missing = {}, []
-    for run in CURVE_RUNS:
+    for run in curve_runs(args):
         for s in curve_steps(args.train_steps)[:-1]:
             ck = RunFolder(root / "runs" / run).step_checkpoint(s)
             if not ck.exists():
@@ -244,7 +294,7 @@ def _curve_points(args: SmoothnessArgs, done: dict[tuple[str, int], dict], main_
     """``{label: [{"step", "episodes", success/jerk mean and std}, ...]}`` from the checkpoint
     evaluations ``done`` and, at the last step, the main evaluations."""
     curve: dict[str, list[dict]] = {}
-    for run, label in CURVE_RUNS.items():
+    for run, label in curve_runs(args).items():
         pts = [(s, done[(run, s)]) for s in curve_steps(args.train_steps)[:-1] if (run, s) in done]
         pts.append((args.train_steps, main_evals[run]))
         curve[label] = [{"step": s, "episodes": args.episodes, **_point(label, r["checkpoints"][0]["aggregate"])} for s, r in pts]
@@ -271,6 +321,7 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
     from trainers.evaluate import EvalConfig, format_table, results_rows
     from trainers.experiment_plots import plot_success_vs_step, plot_tradeoff, plot_val_loss
     from trainers.run_folder import write_json_atomic
+    from fgo_studio.registry import method_label
     from trainers.train_config import TrainConfig
 
     root = Path(args.out)
@@ -286,11 +337,11 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
     _phase("generate", t0, timings)
 
     t0 = time.perf_counter()
-    runs = {"dp3": {}, "fgo": {}, **{f"fgo_{a}": TRAIN_ABLATIONS[a][1] for a in args.ablations if a in TRAIN_ABLATIONS}}
-    cfgs = [TrainConfig(dataset=str(data), out=str(root / "runs" / name), policy=name.split("_")[0], preset=args.preset,
+    runs = train_runs(args)
+    cfgs = [TrainConfig(dataset=str(data), out=str(root / "runs" / name), policy=method, preset=args.preset,
                         obs=args.obs, steps=args.train_steps, batch_size=args.batch_size, seed=args.seed, device=args.device,
                         threads=args.threads, resume=True, ckpt_every=max(1, args.train_steps // 4),
-                        val_every=max(1, args.train_steps // 20), **over) for name, over in runs.items()]
+                        val_every=max(1, args.train_steps // 20), **over) for name, (method, over) in runs.items()]
     ckpts = dict(zip(runs, _map(_train_one, cfgs, args.parallel)))
     _phase(f"train {' + '.join(runs)}", t0, timings)
 
@@ -308,7 +359,7 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
     # One pool for all, so no core idles between the methods and the checkpoints. DP3 and FGO
     # first: a run stopped during the evaluations already has the main comparison; then the other
     # methods; then the checkpoints, latest first (whether success was still rising at the end).
-    todo = sorted((key for key, r in evals.items() if r is None), key=lambda k: k not in ("dp3", "fgo"))
+    todo = sorted((key for key, r in evals.items() if r is None), key=lambda k: k not in args.methods)
     todo_curve = sorted((k for k, r in at_step.items() if r is None), key=lambda k: (-k[1], k[0]))
     jobs = [eval_cfgs[k] for k in todo] + [curve_cfgs[k] for k in todo_curve]
     for key, r in zip([*todo, *todo_curve], _map(_eval_one, jobs, args.parallel)):
@@ -319,8 +370,10 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
 
     rows = [results_rows(evals[key], label)[0] for key, label, *_ in methods]
     aggs = {key: evals[key]["checkpoints"][0]["aggregate"] for key, *_ in methods}
-    j_dp3, j_fgo = aggs["dp3"]["jerk_rms"]["mean"], aggs["fgo"]["jerk_rms"]["mean"]
-    jerk_change = 100.0 * (j_fgo - j_dp3) / j_dp3 if j_dp3 else float("nan")
+    jerk_vs_ref = jerk_changes(args.methods, aggs)
+    ref, compared = args.methods[0], (args.methods[1] if len(args.methods) > 1 else args.methods[0])
+    jerk_change = jerk_vs_ref[compared]
+    versus = f"{method_label(compared)} vs {method_label(ref)} JerkRMS: {jerk_change:+.1f}%"
     header = (f"{args.task.capitalize()}, obs **{args.obs}**, {args.demos} demonstrations (noise: {args.noise}), "
               f"{args.train_steps} training steps per policy (preset {args.preset}, batch {args.batch_size}, seed {args.seed}), "
               f"{args.episodes} evaluation episodes on the same seeds {args.seed}..{args.seed + args.episodes - 1}, "
@@ -335,7 +388,9 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
     table = format_table(rows)
     md = "\n".join([
         "# Smoothness experiment", "", header, "", table, "",
-        f"FGO vs DP3 JerkRMS: {jerk_change:+.1f}% (paper, Can: −20%).",
+        versus + (" (paper, Can: −20%)." if (ref, compared) == (DEFAULT_BASELINE, DEFAULT_METHOD) else "."),
+        *([("Against " + method_label(ref) + ": " + ", ".join(f"{method_label(m)} {c:+.1f}%" for m, c in jerk_vs_ref.items() if m != ref) + ".")]
+          if len(args.methods) > 2 else []),
         "ATV in action units per control step over the first 32 executed commands; JerkRMS in rad/s³ from the "
         "joint positions over the first 32 control steps (Δt = 1/20 s); latency in ms per chunk inference.",
         *(["", f"Success and JerkRMS against training step (the same {args.episodes} seeds; the last row is the table above):",
@@ -347,12 +402,12 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
           if len(history) > 1 else []),
     ])
     results = {"args": asdict(args), "dataset": gen, "checkpoints": ckpts, "rows": rows, "points": points,
-               "jerk_change_percent": jerk_change, "timings_s": timings, "timings_history": history, "val_loss": curves, "curve": curve, "evaluations": evals}
+               "jerk_change_percent": jerk_change, "jerk_change_vs_reference": jerk_vs_ref, "timings_s": timings, "timings_history": history, "val_loss": curves, "curve": curve, "evaluations": evals}
     write_json_atomic(root / "results.json", results)
     atomic_write_text(root / "results.md", md)
     print(header)
     print(table)
-    print(f"FGO vs DP3 JerkRMS: {jerk_change:+.1f}%")
+    print(versus)
     print(f"wrote {root / 'results.md'}, {root / 'results.json'}, {root / 'success_vs_jerk.png'}, {root / 'val_loss.png'}")
     return results
 
