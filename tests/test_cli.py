@@ -30,8 +30,8 @@ def test_unknown_command_is_a_clear_error():
 
 
 def test_bench_sampling_prints_table_and_json():
-    r = _run("bench", "sampling", "--obs", "lowdim", "--calls", "2", "--warmup", "1", "--train-steps", "1",
-             "--train-batch", "4", "--reference", "--json")
+    r = _run("bench", "sampling", "--obs", "lowdim", "--calls", "2", "--warmup", "1", "--train-steps", "3",
+             "--train-warmup", "1", "--train-batch", "4", "--reference", "--json")
     assert r.returncode == 0, r.stderr
     data = json.loads(r.stdout.strip().splitlines()[-1])
     assert data["preset"] == "cpu-small" and data["obs"] == "lowdim"
@@ -50,6 +50,69 @@ def test_bench_sampling_prints_table_and_json():
     assert "fgo_" + auto["mode"] == data["fgo_default_mode"] and auto["measurements"] == 1
     assert auto["batched_ms"] > 0 and auto["sequential_ms"] > 0
     assert f"branch mode 'auto' chose {auto['mode']}" in r.stderr
+    # the generic entries, by method, against the baseline of the same run; the flat keys derive from them
+    assert data["methods"] == ["dp3", "fgo"] and data["baseline"] == "dp3"
+    assert data["ratio_vs_baseline"] == {"dp3": 1.0, "fgo": data["fgo_over_dp3_sampling"]}
+    assert data["default_variant"] == {"dp3": "dp3", "fgo": data["fgo_default_mode"]}
+    assert data["fgo_naive_over_dp3"] == data["latency_vs_baseline"]["fgo_naive"]
+    assert data["folded_conv_speedup_dp3"] == data["folded_conv_speedup_by_method"]["dp3"]
+    # the training step: median of the paired per-step ratios, with the repetitions and the p25-p75
+    assert data["train_steps"] == 3 and data["train_warmup"] == 1
+    assert data["fgo_over_dp3_train_step"] == data["train_step_ratio_vs_baseline"]["fgo"] > 0
+    lo, hi = data["train_step_ratio_p25_p75"]["fgo"]
+    assert lo <= data["fgo_over_dp3_train_step"] <= hi
+    assert "FGO/DP3 = " in r.stderr and "median of 3 paired steps, p25–p75" in r.stderr
+
+
+@pytest.fixture
+def example_method():
+    """The example method of tests/_example_method.py, registered for the test (in-process)."""
+    from fgo_studio import registry
+    from tests._example_method import EXAMPLE
+
+    registry.register_method(EXAMPLE)
+    try:
+        yield EXAMPLE.name
+    finally:
+        registry.unregister_method(EXAMPLE.name)
+
+
+def test_bench_sampling_times_any_registered_method_against_the_baseline(example_method, capsys):
+    """--methods takes any registered method; the baseline is added, the branch rows follow capabilities."""
+    from fgo_studio.bench.sampling import main
+
+    assert main(["--obs", "lowdim", "--methods", example_method, "--calls", "1", "--warmup", "0", "--train-steps", "2",
+                 "--train-warmup", "0", "--train-batch", "2", "--reference", "--json"]) == 0
+    out = capsys.readouterr()
+    data = json.loads(out.out.strip().splitlines()[-1])
+    assert data["methods"] == ["dp3", example_method]
+    assert set(data["latency_ms"]) == {"dp3", example_method, "dp3_ref", f"{example_method}_ref"}  # no branches: one row
+    assert set(data["ratio_vs_baseline"]) == {"dp3", example_method} and data["auto"] == {}
+    assert data[f"{example_method}_over_dp3_sampling"] == data["ratio_vs_baseline"][example_method]
+    assert data[f"{example_method}_over_dp3_train_step"] == data["train_step_ratio_vs_baseline"][example_method]
+    assert "fgo_over_dp3_sampling" not in data and "frequency_ops_share" not in data  # no cut-off: no frequency ops
+    assert "MLP head/DP3 = " in out.err and "branch mode" not in out.err
+
+
+def test_bench_default_methods_are_read_from_the_registry_at_parse_time(example_method):
+    import tyro
+
+    from fgo_studio.bench.sampling import BenchSamplingConfig
+    from trainers.bench import BenchTrainArgs
+    from viewers.bench import BenchViewerArgs
+
+    for cls in (BenchSamplingConfig, BenchTrainArgs, BenchViewerArgs):
+        assert tyro.cli(cls, args=[]).methods == ("dp3", "fgo", example_method)
+        assert tyro.cli(cls, args=["--methods", "fgo"]).methods == ("fgo",)
+
+
+def test_bench_viewer_trace_times_of_any_registered_method(example_method):
+    from viewers.bench import trace_times
+
+    t = trace_times("cpu-small", 1, [example_method, "fgo"])
+    assert list(t["seconds"]) == ["dp3", example_method, "fgo"]  # the baseline first, added
+    assert t["ratio_vs_baseline"]["dp3"] == 1.0 and t[f"{example_method}_s"] == t["seconds"][example_method] > 0
+    assert t["dp3_evals"] == t["evals"]["dp3"] and t["fgo_s"] > 0
 
 
 def test_bench_sampling_bad_device_is_clear():

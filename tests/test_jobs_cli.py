@@ -94,3 +94,28 @@ def test_bench_train_pointcloud_reference_rows():
     assert rec["keep_memory"] is True and rec["threads"] == 1
     assert rec["speedup_over_reference"]["fgo"] == rec["step_ms"]["fgo-ref"] / rec["step_ms"]["fgo"]
     assert "two 64-point clouds" in p.stdout
+
+
+def test_bench_train_times_every_registered_method_against_the_baseline(capsys):
+    """The default --methods is every registered method (read at parse time); the flat keys follow the methods."""
+    from fgo_studio import registry
+    from tests._example_method import EXAMPLE
+    from trainers.bench import main
+
+    registry.register_method(EXAMPLE)
+    try:
+        assert main(["--steps", "2", "--rounds", "2", "--warmup", "1", "--batch-size", "4", "--eval-episodes", "0",
+                     "--no-keep-memory", "--json"], prog="fgo-studio bench train") == 0
+    finally:
+        registry.unregister_method(EXAMPLE.name)
+    out = capsys.readouterr().out.strip().splitlines()
+    rec = json.loads(out[-1])
+    ex = EXAMPLE.name
+    assert rec["methods"] == ["dp3", "fgo", ex] and rec["baseline"] == "dp3" and set(rec["step_ms"]) == set(rec["methods"])
+    assert rec["ratio_vs_baseline"] == {m: rec["step_ms"][m] / rec["step_ms"]["dp3"] for m in rec["methods"]}
+    assert rec[f"{ex}_dp3_step_ratio"] == rec[f"{ex}_step_ms"] / rec["dp3_step_ms"] and rec[f"{ex}_samples_per_s"] > 0
+    assert rec["fgo_dp3_step_ratio"] == rec["ratio_vs_baseline"]["fgo"]
+    lo, hi = rec["ratio_round_range"][ex]
+    assert 0 < lo <= hi
+    assert any(line.startswith("MLP head/DP3 step-time ratio") and "target" not in line for line in out)  # no cut-off
+    assert any(line.startswith("FGO/DP3 step-time ratio") and "target <= 1.05" in line for line in out)

@@ -97,7 +97,9 @@ def _bad(rng: random.Random, pos: np.ndarray, R: np.ndarray) -> tuple[str | byte
         return json.dumps(m), "non_rigid_matrix"
     if kind == 9:
         m = dict(good)
-        key, val = rng.choice([("trigger", 1.5), ("grip", -0.2), ("pos", [20.0, 0.0, 0.0]), ("hand", "middle")])
+        key, val = rng.choice([("trigger", 1.5), ("grip", -0.2), ("pos", [20.0, 0.0, 0.0]), ("hand", "middle"),
+                               # valid JSON, no float: once an OverflowError that closed the connection
+                               ("pos", [10 ** 400, 0.0, 0.0]), ("grip", 10 ** 400), ("t", -(10 ** 400))])
         m[key] = val
         return json.dumps(m), "out_of_range"
     if kind == 10:

@@ -88,6 +88,13 @@ def test_oculus_reader_dictionary_is_accepted_as_it_is():
     ({**GOOD, "hand": "both"}, "out_of_range"),
     ({"type": "event", "name": "quit"}, "unknown_event"),
     ({**GOOD, "pad": "x" * 5000}, "too_large"),
+    # a 400-digit integer is valid JSON but no float: out_of_range, not an OverflowError (issue 26)
+    ({**GOOD, "pos": [10 ** 400, 0.0, 0.0]}, "out_of_range"),
+    ({**GOOD, "grip": 10 ** 400}, "out_of_range"),
+    ({**GOOD, "trigger": -(10 ** 400)}, "out_of_range"),
+    ({**GOOD, "t": 10 ** 400}, "out_of_range"),
+    ({"type": "pose", "matrix": [10 ** 400] + [0.0] * 15}, "out_of_range"),
+    ({"type": "oculus", "transforms": {"r": [10 ** 400] + [0.0] * 15}}, "out_of_range"),
 ])
 def test_bad_messages_are_rejected_with_their_reason(msg, reason):
     assert _reason(msg) == reason
@@ -122,6 +129,16 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "fgo_studio.cli", *args], cwd=ROOT, capture_output=True, text=True, timeout=120)
 
 
+def test_an_empty_token_is_a_configuration_error_not_an_open_door():
+    from fgo_studio.errors import ConfigError
+    from recorders.sources.pose_stream import PoseStreamConfig
+
+    for token in ("", "   "):
+        with pytest.raises(ConfigError, match="token must not be empty"):
+            PoseStreamConfig(host="0.0.0.0", token=token)
+    assert PoseStreamConfig(host="0.0.0.0", token="s3cret").token == "s3cret"
+
+
 def test_cli_bad_input_is_one_line_and_exit_2(tmp_path):
     r = _cli("record", "--input", "vr", "--axes", "x,x,z", "--out", str(tmp_path / "a.zarr"))
     assert r.returncode == 2 and "axis spec" in r.stderr and "Traceback" not in r.stderr
@@ -133,3 +150,5 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path):
     assert r.returncode == 2 and f"cannot listen on 127.0.0.1:{port}" in r.stderr and "Traceback" not in r.stderr
     r = _cli("record", "--task", "nope", "--out", str(tmp_path / "c.zarr"))
     assert r.returncode == 2 and "unknown task 'nope'" in r.stderr
+    r = _cli("record", "--input", "vr", "--host", "0.0.0.0", "--token", "", "--out", str(tmp_path / "d.zarr"))
+    assert r.returncode == 2 and "token must not be empty" in r.stderr and "Traceback" not in r.stderr

@@ -269,3 +269,25 @@ def test_hello_and_status_say_what_the_session_does(env, tmp_path):
                 session.close()
     finally:
         src.close()
+
+
+def test_http_garbage_is_logged_as_one_line(caplog):
+    import logging
+    import socket
+    import time
+
+    src = _source()
+    try:
+        with caplog.at_level(logging.DEBUG, logger="recorders.pose_stream.server"):
+            with socket.create_connection(("127.0.0.1", src.port)) as s:
+                s.sendall(b"GARBAGE \x00\x01 not http\r\n\r\n")
+                time.sleep(0.3)
+            wait_until(lambda: any("handshake failed" in r.getMessage() for r in caplog.records), timeout=10,
+                       what="the failed handshake to be logged")
+        failed = [r for r in caplog.records if "handshake failed" in r.getMessage()]
+        assert failed and all(r.exc_info is None and "\n" not in r.getMessage() for r in failed)
+        assert "did not receive a valid HTTP request" in failed[0].getMessage()
+        with connect(src.address) as ws:  # and the server still serves
+            assert json.loads(ws.recv(timeout=5))["role"] == "controller"
+    finally:
+        src.close()

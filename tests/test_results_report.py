@@ -110,8 +110,24 @@ def test_tables_hold_the_numbers_of_the_results_files(results_root, tmp_path):
     index = (out / "index.md").read_text()
     lines = [ln for ln in index.splitlines() if ln.startswith("| [")]
     assert [ln.split("](")[1].split(")")[0] for ln in lines] == ["a-three-seeds.md", "b-one-seed.md"]  # sorted by name
-    assert lines[1].startswith("| [Lift smoke](b-one-seed.md) | lift, lowdim, 10 demos, 800 steps, 20 episodes | 0 | 60.0 ± 49.0 | 80.0 ± 40.0 |")
-    assert lines[1].endswith("| `abc1234` |")
+    assert lines[1] == ("| [Lift smoke](b-one-seed.md) | lift, lowdim, 10 demos, 800 steps, 20 episodes | 0 | FGO vs DP3 | "
+                        "80.0 ± 40.0 vs 60.0 ± 49.0 | 60.95 ± 0.80 vs 90.95 ± 0.80 | −33.0 | `abc1234` |")
+    assert lines[0].startswith("| [a-three-seeds](a-three-seeds.md) | lift, lowdim, 10 demos, 800 steps, 20 episodes | 0, 1, 2 | "
+                               "FGO vs DP3 | 75.0 ± 5.0 vs 55.0 ± 5.0 |")
+    assert "JerkRMS against DP3: FGO −33.0 %." in one  # (60.95 - 90.95) / 90.95
+
+
+def test_a_results_file_from_before_methods_reads_as_dp3_and_fgo(results_root, tmp_path):
+    """Results files written before --methods / --smoothed existed (no such args) give the same tables."""
+    out_new, out_old = tmp_path / "new", tmp_path / "old"
+    assert main(["--root", str(results_root), "--out", str(out_new)], PROG) == 0
+    for f in results_root.rglob("results.json"):
+        d = json.loads(f.read_text())
+        assert d["args"]["methods"] == ["dp3", "fgo"] and d["args"]["smoothed"] == ["dp3"]
+        del d["args"]["methods"], d["args"]["smoothed"]
+        f.write_text(json.dumps(d))
+    assert main(["--root", str(results_root), "--out", str(out_old)], PROG) == 0
+    assert _files(out_old) == _files(out_new)
 
 
 def test_output_is_byte_identical_and_check_finds_edits(results_root, tmp_path, capsys):

@@ -1,10 +1,13 @@
-"""``fgo-studio bench train``: training throughput of DP3 and FGO in the same run, and eval speed.
+"""``fgo-studio bench train``: training throughput of every registered method in the same run, and eval speed.
 
-Training is timed on synthetic batches (no dataset I/O): both policies get the same batches,
-the same optimiser and the same number of steps, alternating in rounds so that load from other
-processes hits both alike. Reports samples/s for each, the FGO/DP3 step-time ratio (target
-≤ 1.05: FGO's only training overhead is the DCT low-pass of the target and the cut-off
-embedding) and, unless ``--eval-episodes 0``, evaluation episodes per minute on Lift.
+Training is timed on synthetic batches (no dataset I/O): all policies (``--methods``, default
+every registered method; the baseline ``registry.DEFAULT_BASELINE`` is always timed) get the
+same batches, the same optimiser and the same number of steps, alternating in rounds so that
+load from other processes hits them alike. Reports samples/s for each, each method's step-time
+ratio against the baseline with the range of its per-round ratios (target ≤ 1.05 for a method
+with a cut-off, ``uses_cutoff``: FGO's only training overhead is the DCT low-pass of the target
+and the cut-off embedding) and, unless ``--eval-episodes 0``, evaluation episodes per minute on
+Lift of ``registry.DEFAULT_METHOD`` (or the last method listed when it is not).
 
 ``--obs pointcloud`` times DP3's published observation (two 512-point clouds, 16-D
 proprioception, two observation steps), where the PointNet encoder dominates the step.
@@ -12,7 +15,7 @@ A step is what ``trainers.train`` runs: loss, backward, AdamW (fused) and the EM
 (multi-tensor). ``--reference`` adds DP3 and FGO rows that run the step as published in the same
 rounds: the PointNet's published forward (``fgo_studio.networks.dp3_encoder.reference_forward``),
 torch's default (per-parameter) AdamW and diffusers' per-parameter EMA loop, with the same weights
-and the same values; the before/after. Freed large buffers are kept by ``malloc`` for every row
+and the same values; the before/after (rows ``<method>-ref``). Freed large buffers are kept by ``malloc`` for every row
 unless ``--no-keep-memory`` (that setting is per process).
 """
 
@@ -20,23 +23,29 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import tyro
 
+from fgo_studio.bench.sampling import bench_methods
+from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD, get_method, method_label, method_names
+from trainers.train_config import registered_methods
+
 
 @dataclass(frozen=True)
 class BenchTrainArgs:
-    """Measure training samples/s of DP3 and FGO, their step-time ratio, and eval episodes/min."""
+    """Measure training samples/s of every registered method, their step-time ratio against the baseline, and eval episodes/min."""
 
     preset: Literal["cpu-small", "paper"] = "cpu-small"
     obs: Literal["lowdim", "pointcloud"] = "lowdim"
     """lowdim: agent_pos (16) + object_state (10); pointcloud: agent_pos + two 512-point clouds."""
+    methods: tuple[registered_methods(), ...] = field(default_factory=method_names)
+    """Methods to time (default: every registered method); the baseline is always timed."""
     points: int = 512
     """Points per cloud with --obs pointcloud."""
     reference: bool = False
-    """Also time DP3 and FGO with the published PointNet forward, default AdamW and per-parameter EMA (before/after)."""
+    """Also time each method with the published PointNet forward, default AdamW and per-parameter EMA (before/after)."""
     keep_memory: bool = True
     """Let malloc keep freed large buffers (fgo_studio.cpu.keep_freed_memory), as training does."""
     batch_size: int = 64
@@ -44,10 +53,10 @@ class BenchTrainArgs:
     """Timed steps per policy (after warm-up)."""
     warmup: int = 3
     rounds: int = 4
-    """Steps are split into this many alternating DP3/FGO rounds."""
+    """Steps are split into this many rounds, the methods alternating (order reversed every other round)."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     eval_episodes: int = 1
-    """Lift episodes to time for episodes/min (0 = skip; needs the simulator)."""
+    """Lift episodes of registry.DEFAULT_METHOD to time for episodes/min (0 = skip; needs the simulator)."""
     eval_max_steps: int = 100
     threads: int | None = None
     """torch CPU threads (None = torch's default)."""
@@ -100,7 +109,9 @@ def main(argv: list[str], prog: str) -> int:
     batch = {"obs": {k: v.to(dev) for k, v in batch["obs"].items()}, "action": batch["action"].to(dev)}
     stats = {"action": {"min": -np.ones(10), "max": np.ones(10)},
              **{k: {"min": -3 * np.ones(s[-1]), "max": 3 * np.ones(s[-1])} for k, s in shapes.items()}}
-    names = ["dp3", "fgo"] + (["dp3-ref", "fgo-ref"] if args.reference else [])
+    methods = bench_methods(args.methods)
+    base = DEFAULT_BASELINE
+    names = list(methods) + ([f"{m}-ref" for m in methods] if args.reference else [])
     setups = {}
     for name in names:
         torch.manual_seed(0)
@@ -136,6 +147,7 @@ def main(argv: list[str], prog: str) -> int:
         for _ in range(args.warmup):
             step(name)
     times = {k: 0.0 for k in names}
+    round_times: dict[str, list[float]] = {k: [] for k in names}
     per_round = max(1, args.steps // args.rounds)
     n = per_round * args.rounds
     for r in range(args.rounds):
@@ -146,18 +158,23 @@ def main(argv: list[str], prog: str) -> int:
             for _ in range(per_round):
                 step(name)
             sync()
-            times[name] += time.perf_counter() - t0
+            dt = time.perf_counter() - t0
+            times[name] += dt
+            round_times[name].append(dt)
     step_ms = {k: 1e3 * v / n for k, v in times.items()}
     sps = {k: args.batch_size * n / v for k, v in times.items()}
-    ratio = step_ms["fgo"] / step_ms["dp3"]
-    speedup = {k: step_ms[f"{k}-ref"] / step_ms[k] for k in ("dp3", "fgo") if f"{k}-ref" in step_ms}
+    ratio_vs_baseline = {m: step_ms[m] / step_ms[base] for m in methods}
+    round_range = {m: [min(a / b for a, b in zip(round_times[m], round_times[base])),
+                       max(a / b for a, b in zip(round_times[m], round_times[base]))] for m in methods if m != base}
+    speedup = {k: step_ms[f"{k}-ref"] / step_ms[k] for k in methods if f"{k}-ref" in step_ms}
+    eval_method = DEFAULT_METHOD if DEFAULT_METHOD in methods else methods[-1]
 
     eps_per_min = None
     if args.eval_episodes > 0:
         from fgo_studio.sim import make_env
         from trainers.evaluate import evaluate_policy
 
-        pol = setups["fgo"][0].eval()
+        pol = setups[eval_method][0].eval()
         env = make_env("lift", obs_mode=args.obs, seed=0)
         try:
             t0 = time.perf_counter()
@@ -169,21 +186,39 @@ def main(argv: list[str], prog: str) -> int:
     obs_desc = (f"two {args.points}-point clouds + agent_pos" if args.obs == "pointcloud" else "lowdim") + ", 2 obs steps"
     print(f"bench train: preset {args.preset}, obs {obs_desc}, batch {args.batch_size}, {n} timed steps each, "
           f"device {dev}, torch threads {torch.get_num_threads()}, malloc keeps freed buffers: {kept}")
-    print(f"{'policy':<8} {'step (ms)':>10} {'samples/s':>10}")
+    width = max(8, *(len(k) for k in names))
+    print(f"{'policy':<{width}} {'step (ms)':>10} {'samples/s':>10}")
     for k in names:
-        print(f"{k:<8} {step_ms[k]:>10.1f} {sps[k]:>10.1f}")
-    print(f"FGO/DP3 step-time ratio: {ratio:.3f} (target <= 1.05)")
+        print(f"{k:<{width}} {step_ms[k]:>10.1f} {sps[k]:>10.1f}")
+    bl = method_label(base)
+    for m in methods:
+        if m != base:
+            lo, hi = round_range[m]
+            target = " (target <= 1.05)" if get_method(m).uses_cutoff else ""
+            print(f"{method_label(m)}/{bl} step-time ratio: {ratio_vs_baseline[m]:.3f}{target}; "
+                  f"per round {lo:.3f}–{hi:.3f} over {args.rounds} rounds of {per_round} steps")
     for k, v in speedup.items():
-        print(f"{k.upper()} speed-up over the published step ({k}-ref): {v:.2f}x")
+        print(f"{method_label(k)} speed-up over the published step ({k}-ref): {v:.2f}x")
     if eps_per_min is not None:
-        print(f"evaluation (FGO, Lift {args.obs}, {args.eval_max_steps} steps max): {eps_per_min:.2f} episodes/min")
+        print(f"evaluation ({method_label(eval_method)}, Lift {args.obs}, {args.eval_max_steps} steps max): "
+              f"{eps_per_min:.2f} episodes/min")
     if args.json:
-        print(json.dumps({
+        rec = {
             "bench": "train", "preset": args.preset, "obs": args.obs, "batch_size": args.batch_size, "steps": n, "device": str(dev),
-            "threads": torch.get_num_threads(), "keep_memory": kept, "step_ms": step_ms,
+            "threads": torch.get_num_threads(), "keep_memory": kept, "methods": list(methods), "baseline": base,
+            "rounds": args.rounds, "step_ms": step_ms, "samples_per_s": sps,
+            "ratio_vs_baseline": ratio_vs_baseline, "ratio_round_range": round_range,
             "speedup_over_reference": speedup,
-            "dp3_step_ms": step_ms["dp3"], "fgo_step_ms": step_ms["fgo"], "dp3_samples_per_s": sps["dp3"],
-            "fgo_samples_per_s": sps["fgo"], "fgo_dp3_step_ratio": ratio, "eval_episodes_per_min": eps_per_min,
-            "eval_max_steps": args.eval_max_steps if eps_per_min is not None else None,
-        }))
+        }
+        # The flat keys of earlier versions (dp3_step_ms, fgo_samples_per_s, fgo_dp3_step_ratio, ...).
+        for m in methods:
+            rec[f"{m}_step_ms"] = step_ms[m]
+        for m in methods:
+            rec[f"{m}_samples_per_s"] = sps[m]
+        for m in methods:
+            if m != base:
+                rec[f"{m}_{base}_step_ratio"] = step_ms[m] / step_ms[base]
+        rec.update({"eval_method": eval_method if eps_per_min is not None else None, "eval_episodes_per_min": eps_per_min,
+                    "eval_max_steps": args.eval_max_steps if eps_per_min is not None else None})
+        print(json.dumps(rec))
     return 0

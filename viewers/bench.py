@@ -1,9 +1,11 @@
 """``fgo-studio bench viewer``: trace time, step-slider latency and .rrd logging throughput.
 
-1. Trace time: ``predict_action(trace=True)`` of DP3 and FGO (freshly initialised weights, Lift
-   low-dim shapes, batch 1) for each preset, best of ``--repeats`` after one warm-up.
+1. Trace time: ``predict_action(trace=True)`` of every method of ``--methods`` (default: every
+   registered method; the baseline ``registry.DEFAULT_BASELINE`` is always traced), freshly
+   initialised weights, Lift low-dim shapes, batch 1, for each preset, best of ``--repeats``
+   after one warm-up; each method's time against the baseline's (``ratio_vs_baseline``).
 2. Slider latency: an in-process studio (Lift, port 0, no browser) computes both traces in the
-   Inspect tab, then the step slider is set ``--slider-changes`` times; each change renders in
+   Inspect tab (its default methods), then the step slider is set ``--slider-changes`` times; each change renders in
    the slider's callback. The time is from the value change until the scene and plot updates
    are handed to viser's websocket queue (server side).
 3. .rrd throughput: a synthetic point-cloud dataset (``--episodes`` episodes of ``--steps``
@@ -14,10 +16,14 @@ from __future__ import annotations
 
 import json
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
+
+from fgo_studio.bench.sampling import bench_methods, registered_methods
+from fgo_studio.registry import DEFAULT_BASELINE, method_label, method_names
 
 
 @dataclass(frozen=True)
@@ -26,6 +32,8 @@ class BenchViewerArgs:
 
     presets: tuple[str, ...] = ("cpu-small", "paper")
     """Network presets whose trace time is measured."""
+    methods: tuple[registered_methods(), ...] = field(default_factory=method_names)
+    """Methods whose trace time is measured (default: every registered method); the baseline is always traced."""
     repeats: int = 3
     """Timed traces per policy and preset (the best is reported)."""
     slider_changes: int = 200
@@ -43,30 +51,41 @@ class BenchViewerArgs:
     """Also print one JSON line."""
     workflow: bool = False
     """Also time the studio workflow (viewers.bench_workflow): start command to a usable page, and the
-    Replay frame rate alone and while two trainings run."""
+    Replay frame rate alone and while two trainings (the baseline and registry.DEFAULT_METHOD) run."""
 
 
 SHAPES = {"agent_pos": (16,), "object_state": (10,)}
 
 
-def trace_times(preset: str, repeats: int) -> dict[str, float]:
-    """Best-of-``repeats`` seconds of one traced sampling per policy, plus network evaluations."""
+def trace_times(preset: str, repeats: int, methods: Sequence[str] | None = None) -> dict:
+    """Best-of-``repeats`` seconds of one traced sampling per method, network evaluations, and
+    each method's seconds against the baseline's; ``methods`` as :func:`fgo_studio.bench.sampling.bench_methods`.
+
+    Returns ``{"seconds": {m: s}, "evals": {m: n}, "ratio_vs_baseline": {m: r}}`` plus the flat
+    ``<m>_s`` and ``<m>_evals`` of earlier versions (``dp3_s``, ``fgo_evals``, ...)."""
     from viewers import inspection as ins
 
+    names = bench_methods(methods)
     rng = np.random.default_rng(0)
     frame = {k: rng.uniform(-1, 1, s).astype(np.float32) for k, s in SHAPES.items()}
     obs = ins.Observation({k: np.stack([v, v]) for k, v in frame.items()}, "bench")
     stats = ins.default_stats(SHAPES, 10, obs.obs, (np.array([-0.3, -0.3, 0.8]), np.array([0.3, 0.3, 1.25])))
-    pair = ins.load_pair(None, None, obs_shapes=SHAPES, action_dim=10, stats=stats, preset=preset)
-    ins.compute_traces(pair, obs, 0)  # warm-up (FGO's branch-mode choice, allocator)
-    best = {"dp3": float("inf"), "fgo": float("inf")}
-    evals = {}
+    policies = ins.load_policies([(m, None, m) for m in names], obs_shapes=SHAPES, action_dim=10, stats=stats, preset=preset)
+    ins.compute_traces(policies, obs, 0)  # warm-up (a branch-mode choice, allocator)
+    best = {m: float("inf") for m in names}
+    evals: dict[str, int] = {}
     for r in range(repeats):
-        tp = ins.compute_traces(pair, obs, r)
+        tp = ins.compute_traces(policies, obs, r)
         for name, t in tp.traces.items():
             best[name] = min(best[name], t.seconds)
             evals[name] = t.n_network_evaluations
-    return {"dp3_s": best["dp3"], "fgo_s": best["fgo"], "dp3_evals": evals["dp3"], "fgo_evals": evals["fgo"]}
+    out: dict = {"seconds": best, "evals": evals,
+                 "ratio_vs_baseline": {m: best[m] / best[DEFAULT_BASELINE] for m in names}}
+    for m in names:
+        out[f"{m}_s"] = best[m]
+    for m in names:
+        out[f"{m}_evals"] = evals[m]
+    return out
 
 
 def slider_latency(changes: int) -> dict[str, float]:
@@ -126,17 +145,24 @@ def main(argv: list[str], prog: str) -> int:
         raise ConfigError(f"unknown presets {bad}; available: {sorted(NETWORK_PRESETS)}")
     if a.threads:
         torch.set_num_threads(a.threads)
-    out: dict = {"bench": "viewer", "torch_threads": torch.get_num_threads(), "trace": {}}
+    methods = bench_methods(a.methods)
+    out: dict = {"bench": "viewer", "torch_threads": torch.get_num_threads(), "methods": list(methods),
+                 "baseline": DEFAULT_BASELINE, "trace": {}}
     for p in a.presets:
-        out["trace"][p] = trace_times(p, a.repeats)
+        out["trace"][p] = trace_times(p, a.repeats, methods)
     if not a.skip_studio:
         out["slider"] = slider_latency(a.slider_changes)
     out["rrd"] = rrd_throughput(a.episodes, a.steps, a.points)
 
     print(f"bench viewer: torch threads {out['torch_threads']}, batch 1, untrained weights, Lift low-dim shapes")
-    print(f"{'preset':<10} {'DP3 trace (s)':>14} {'FGO trace (s)':>14} {'evals DP3/FGO':>14}")
+    heads = [f"{method_label(m)} trace (s)" for m in methods]
+    evals_head = "evals " + "/".join(method_label(m) for m in methods)
+    ratio_head = [f"{method_label(m)}/{method_label(DEFAULT_BASELINE)}" for m in methods if m != DEFAULT_BASELINE]
+    print(f"{'preset':<10} " + " ".join(f"{h:>14}" for h in heads) + f" {evals_head:>14} " + " ".join(f"{h:>10}" for h in ratio_head))
     for p, t in out["trace"].items():
-        print(f"{p:<10} {t['dp3_s']:>14.3f} {t['fgo_s']:>14.3f} {t['dp3_evals']:>7}/{t['fgo_evals']:<6}")
+        ev = "/".join(str(t["evals"][m]) for m in methods)
+        print(f"{p:<10} " + " ".join(f"{t['seconds'][m]:>14.3f}" for m in methods) + f" {ev:>14} "
+              + " ".join(f"{t['ratio_vs_baseline'][m]:>10.3f}" for m in methods if m != DEFAULT_BASELINE))
     if "slider" in out:
         s = out["slider"]
         print(f"step slider → scene and plots sent (cpu-small, {s['changes']} changes): p50 {s['p50_ms']:.1f} ms, "

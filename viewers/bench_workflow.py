@@ -6,7 +6,8 @@
    machine (files in the page cache).
 2. **Replay rate while two trainings run**: an in-process studio replays a scripted Lift episode
    (Play, at the 20 Hz control rate) with a browser connected, first alone, then while two
-   cpu-small low-dim trainings run as background jobs; the figure is frames shown per second
+   cpu-small low-dim trainings run as background jobs (one of the baseline,
+   ``registry.DEFAULT_BASELINE``, one of ``registry.DEFAULT_METHOD``, unless ``methods`` says otherwise); the figure is frames shown per second
    (sim worker → scene sent to the browser), and the ratio of the two.
 """
 
@@ -19,7 +20,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -96,21 +97,27 @@ def _replay_rate(app: Any, seconds: float) -> float:
     return shown / elapsed
 
 
-def replay_rate_under_training(seconds: float = 15.0, train_steps: int = 100_000) -> dict[str, float]:
-    """Replay frames per second alone and while two trainings run (browser connected)."""
+def replay_rate_under_training(seconds: float = 15.0, train_steps: int = 100_000,
+                               methods: Sequence[str] | None = None) -> dict[str, Any]:
+    """Replay frames per second alone and while trainings of ``methods`` run, one job each
+    (default: the baseline and the default method, two trainings; browser connected)."""
     from playwright.sync_api import sync_playwright
 
     from fgo_studio.data.generate import generate_dataset
+    from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD, get_method
     from trainers.jobs import JobManager
     from viewers.app import StudioApp
     from viewers.panels.train import quickstart_train_config
 
+    methods = tuple(dict.fromkeys((DEFAULT_BASELINE, DEFAULT_METHOD) if methods is None else methods))
+    for m in methods:
+        get_method(m)
     ws = Path(tempfile.mkdtemp(prefix="fgo-bench-ws-"))
     profile = tempfile.mkdtemp(prefix="fgo-bench-chromium-")
     data = ws / "data" / "lift.zarr"
     generate_dataset("lift", episodes=2, noise="human", seed=0, out=data, obs_mode="lowdim", progress=False)
     app = StudioApp(task="lift", port=0, verbose=False, workspace=ws)
-    jm = JobManager(ws / "runs", max_concurrent=2)
+    jm = JobManager(ws / "runs", max_concurrent=max(2, len(methods)))
     try:
         rp = app.panel("Replay")
         rp.submit(rp.open, str(data)).result(60)
@@ -122,12 +129,12 @@ def replay_rate_under_training(seconds: float = 15.0, train_steps: int = 100_000
                 page.goto(app.url)
                 page.get_by_role("tab", name="Replay", exact=True).click(force=True)
                 alone = _replay_rate(app, seconds)
-                for p in ("dp3", "fgo"):
+                for p in methods:
                     jm.submit("train", {"config": quickstart_train_config(p, str(data), train_steps)}, name=f"bench-{p}")
                 deadline = time.monotonic() + 300
                 while time.monotonic() < deadline:  # both trainings past their start-up (imports, data)
                     jm.tick()
-                    if all(jm.progress(f"bench-{p}") for p in ("dp3", "fgo")):
+                    if all(jm.progress(f"bench-{p}") for p in methods):
                         break
                     time.sleep(1.0)
                 busy = _replay_rate(app, seconds)
@@ -147,4 +154,4 @@ def replay_rate_under_training(seconds: float = 15.0, train_steps: int = 100_000
         shutil.rmtree(ws, ignore_errors=True)
         shutil.rmtree(profile, ignore_errors=True)
     return {"alone_fps": alone, "two_trainings_fps": busy, "ratio": busy / alone if alone else float("nan"),
-            "trainings_running": running, "control_rate_hz": 20.0}
+            "trainings_running": running, "trained_methods": list(methods), "control_rate_hz": 20.0}

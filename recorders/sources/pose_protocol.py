@@ -87,6 +87,15 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
+def _as_float(x, key: str) -> float:
+    """``float(x)`` of a JSON number; an integer too large for a float (JSON allows any number of
+    digits) is ``out_of_range``, never an ``OverflowError`` that would drop the connection."""
+    try:
+        return float(x)
+    except OverflowError:
+        raise Rejected("out_of_range", f"{key!r} holds a number too large for a float ({len(str(abs(x)))} digits)") from None
+
+
 def _numbers(obj: dict, key: str, n: int | tuple[int, ...]) -> np.ndarray:
     if key not in obj:
         raise Rejected("missing_field", f"{key!r} is required")
@@ -100,7 +109,7 @@ def _numbers(obj: dict, key: str, n: int | tuple[int, ...]) -> np.ndarray:
         raise Rejected("wrong_length", f"{key!r} must hold {' or '.join(map(str, sizes))} numbers, got {len(v)}")
     if not all(_is_number(x) for x in v):
         raise Rejected("wrong_type", f"{key!r} must hold numbers only")
-    a = np.asarray(v, dtype=np.float64)
+    a = np.asarray([_as_float(x, key) for x in v], dtype=np.float64)
     if not np.all(np.isfinite(a)):
         raise Rejected("non_finite", f"{key!r} holds NaN or inf")
     return a
@@ -116,6 +125,7 @@ def _scalar(obj: dict, key: str, default: float | None = None, lo: float = 0.0, 
         v = v[0]
     if not _is_number(v):
         raise Rejected("wrong_type", f"{key!r} must be a number, got {type(v).__name__}")
+    v = _as_float(v, key)
     if not math.isfinite(v):
         raise Rejected("non_finite", f"{key!r} is {v}")
     if not lo - 1e-6 <= v <= hi + 1e-6:

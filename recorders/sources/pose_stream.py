@@ -20,6 +20,7 @@ from __future__ import annotations
 import hmac
 import ipaddress
 import json
+import logging
 import secrets
 import ssl
 import threading
@@ -36,6 +37,24 @@ from fgo_studio.errors import ConfigError
 from recorders.sources.base import EVENTS, Source, SourceCommand
 from recorders.sources.frames import WEBXR_TO_ROBOT, axis_matrix, to_robot
 from recorders.sources.pose_protocol import EventMessage, PoseSample, Rejected, parse_message
+
+
+class _OneLine(logging.Filter):
+    """Fold a record's exception into its one line: a client that sends HTTP garbage (a port
+    scanner, a browser speaking TLS to a plain socket) logs one line, not a handshake traceback."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.exc_info and record.exc_info[1] is not None:
+            e = record.exc_info[1]
+            cause = e.__cause__ or e.__context__
+            record.msg = f"{record.getMessage()}: {type(e).__name__}: {e}" + (f" ({cause})" if cause else "")
+            record.args, record.exc_info, record.exc_text = (), None, None
+        return True
+
+
+SERVER_LOG = logging.getLogger("recorders.pose_stream.server")
+"""The WebSocket server's own log (handshakes, connections); every record is one line."""
+SERVER_LOG.addFilter(_OneLine())
 
 
 @dataclass(frozen=True)
@@ -86,6 +105,9 @@ class PoseStreamConfig:
 
     def __post_init__(self) -> None:
         axis_matrix(self.axes)
+        if self.token is not None and not self.token.strip():
+            raise ConfigError("token must not be empty (an empty token would let any client in); "
+                              "leave --token out to get a generated one")
         if not self.path.startswith("/") or self.path == "/":
             raise ConfigError(f"path must start with '/' and not be '/', got {self.path!r}")
         for name in ("pos_scale", "rot_scale", "stale_after", "jump_pos", "jump_rot_deg", "rate_hz"):
@@ -207,6 +229,7 @@ class PoseStreamSource(Source):
                 self._handler, self.config.host, self.config.port, ssl=ctx,
                 process_request=self._process_request, max_size=self.config.hard_max_bytes,
                 compression=None, max_queue=64, open_timeout=5, ping_interval=5, ping_timeout=10,
+                logger=SERVER_LOG,
             )
         except OSError as e:
             raise ConfigError(f"cannot listen on {self.config.host}:{self.config.port} ({e.strerror or e}); "
