@@ -12,15 +12,30 @@ Layout (``FORMAT``, version ``FORMAT_VERSION``)::
      "config": <PolicyConfig.to_dict() as JSON text>, "policy": "dp3" | "fgo",
      "state_dict": {...}, "ema_state_dict": {...} | None,
      "normalizer": {key: {"min": [...], "max": [...]}},
-     "versions": {"fgo_studio", "torch", "diffusers", "python"}, "extra": {...}}
+     "versions": {"fgo_studio", "torch", "diffusers", "python"}, "extra": {...},
+     "integrity": {"scheme": "fgo_studio.content_sha256/1", "sha256": <64 hex digits>}}
+
+Integrity. ``save_checkpoint`` stores a SHA-256 of the whole payload (every entry but
+``integrity`` itself: config, weights, EMA weights, normaliser, versions and ``extra`` with the
+optimiser and RNG states) and ``read_checkpoint`` recomputes it after ``torch.load``; a mismatch
+(a flipped bit on disk or in a copy) raises :class:`CheckpointError` naming the file. The digest
+is over a canonical walk of the loaded values, not over the file's bytes, so it does not depend
+on how torch lays out its zip and it is computed from the tensors already in memory (no second
+read of the file); see :func:`content_sha256`. It costs one SHA-256 pass over the tensors' bytes
+(about 0.1-0.3 s for a 91 MB paper-size checkpoint). Files written before this field existed
+(no ``integrity`` entry) load as before, unchecked; the field is optional, so ``format_version``
+stays 1 and older fgo_studio versions read the new files.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
+import math
 import os
 import platform
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,6 +48,69 @@ from fgo_studio.errors import CheckpointError, ConfigError
 
 FORMAT = "fgo_studio.checkpoint"
 FORMAT_VERSION = 1
+INTEGRITY_SCHEME = "fgo_studio.content_sha256/1"
+"""The digest in ``raw["integrity"]``: :func:`content_sha256` of the payload without that entry."""
+
+
+def _feed(h: Any, obj: Any) -> None:
+    """Feed ``obj`` into the hash ``h`` in a canonical, type-tagged, length-prefixed encoding."""
+    if isinstance(obj, torch.Tensor):
+        t = obj.detach()
+        if t.device.type != "cpu":
+            t = t.cpu()
+        t = t.resolve_conj().resolve_neg().contiguous()
+        head = f"{t.dtype}|{tuple(t.shape)}".encode()
+        h.update(b"T" + struct.pack("<Q", len(head)) + head)
+        if t.numel():
+            h.update(t.reshape(-1).view(torch.uint8).numpy())  # the elements' bytes, no copy
+    elif isinstance(obj, dict):  # dict, OrderedDict (state dicts); keys in a fixed order
+        items = sorted(obj.items(), key=lambda kv: (type(kv[0]).__name__, repr(kv[0])))
+        h.update(b"D" + struct.pack("<Q", len(items)))
+        for k, v in items:
+            _feed(h, k)
+            _feed(h, v)
+    elif isinstance(obj, (list, tuple)):  # torch.Size is a tuple
+        h.update((b"L" if isinstance(obj, list) else b"U") + struct.pack("<Q", len(obj)))
+        for v in obj:
+            _feed(h, v)
+    elif obj is None:
+        h.update(b"N")
+    elif isinstance(obj, bool):
+        h.update(b"b1" if obj else b"b0")
+    elif isinstance(obj, (str, bytes, bytearray, int, float)):
+        if isinstance(obj, str):
+            tag, data = b"S", obj.encode("utf-8", "surrogatepass")
+        elif isinstance(obj, (bytes, bytearray)):
+            tag, data = b"B", bytes(obj)
+        elif isinstance(obj, int):
+            tag, data = b"I", str(obj).encode()
+        else:  # float.hex is exact; nan and inf have their own spelling
+            tag, data = b"F", (obj.hex() if math.isfinite(obj) else repr(obj)).encode()
+        h.update(tag + struct.pack("<Q", len(data)) + data)
+    else:  # what else weights_only admits: torch.dtype, torch.device, ... (stable reprs)
+        data = f"{type(obj).__module__}.{type(obj).__qualname__}:{obj!r}".encode()
+        h.update(b"O" + struct.pack("<Q", len(data)) + data)
+
+
+def content_sha256(payload: dict[str, Any]) -> str:
+    """SHA-256 (hex) of a checkpoint payload, every entry but ``integrity``.
+
+    The encoding walks the values: dicts in sorted key order (by key type and ``repr``), lists and
+    tuples in order, each value tagged with its type and prefixed with its length; a tensor adds
+    its dtype and shape and then its elements' raw bytes (C order, on the CPU). So equal content
+    gives equal digests wherever the tensors live (``map_location``) and however the zip is laid
+    out, and one changed byte in any stored array, or any changed number or string, changes it.
+    """
+    h = hashlib.sha256()
+    _feed(h, {k: v for k, v in payload.items() if k != "integrity"})
+    return h.hexdigest()
+
+
+def _one_line(e: BaseException, limit: int = 200) -> str:
+    """``Type: first line of the message`` (torch's C++ errors span lines and carry stack traces)."""
+    lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+    msg = lines[0] if lines else ""
+    return f"{type(e).__name__}: {msg[:limit]}" if msg else type(e).__name__
 
 
 def _versions() -> dict[str, str]:
@@ -69,6 +147,7 @@ def save_checkpoint(
         "versions": _versions(),
         "extra": extra or {},
     }
+    payload["integrity"] = {"scheme": INTEGRITY_SCHEME, "sha256": content_sha256(payload)}
     buf = io.BytesIO()
     torch.save(payload, buf)
     atomic_write_bytes(path, buf.getvalue())
@@ -90,7 +169,11 @@ class Checkpoint:
 
 
 def read_checkpoint(path: str | os.PathLike[str], map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Read and validate the file's structure; raise :class:`CheckpointError` if it is not one."""
+    """Read and validate the file; raise :class:`CheckpointError` (one line naming the file) if it is not one.
+
+    Checks the format and version, the required entries, and the content digest when the file
+    has one (``integrity``; files written before it existed are read unchecked).
+    """
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint not found: {path} (expected a .pt file written by fgo-studio train)")
@@ -98,7 +181,7 @@ def read_checkpoint(path: str | os.PathLike[str], map_location: str | torch.devi
         raw = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # torch raises many types on truncated or foreign files
         raise CheckpointError(
-            f"cannot read checkpoint {path}: it is corrupt, truncated or not a torch file ({type(e).__name__}: {str(e)[:200]})"
+            f"cannot read checkpoint {path}: it is corrupt, truncated or not a torch file ({_one_line(e)})"
         ) from e
     if not isinstance(raw, dict) or raw.get("format") != FORMAT:
         found = raw.get("format") if isinstance(raw, dict) else type(raw).__name__
@@ -110,7 +193,32 @@ def read_checkpoint(path: str | os.PathLike[str], map_location: str | torch.devi
     for key in ("config", "state_dict"):
         if key not in raw:
             raise CheckpointError(f"{path} is missing the {key!r} entry")
+    _verify_integrity(path, raw)
     return raw
+
+
+def _verify_integrity(path: Path, raw: dict[str, Any]) -> None:
+    """Recompute :func:`content_sha256` and compare it with the stored one (if the file has one)."""
+    if "integrity" not in raw:  # written before checkpoints carried a digest
+        return
+    meta = raw["integrity"]
+    if not isinstance(meta, dict) or not isinstance(meta.get("sha256"), str):
+        raise CheckpointError(f"checkpoint {path} is corrupt: its 'integrity' entry is malformed ({str(meta)[:80]!r})")
+    if meta.get("scheme") != INTEGRITY_SCHEME:
+        raise CheckpointError(
+            f"checkpoint {path} carries a content digest of scheme {meta.get('scheme')!r}; this fgo_studio "
+            f"checks {INTEGRITY_SCHEME!r} (upgrade fgo_studio to read it)"
+        )
+    try:
+        found = content_sha256(raw)
+    except Exception as e:  # noqa: BLE001 - a damaged value torch still unpickled
+        raise CheckpointError(f"checkpoint {path} is corrupt: its content cannot be hashed ({_one_line(e)})") from e
+    if found != meta["sha256"]:
+        raise CheckpointError(
+            f"checkpoint {path} is corrupt: its content does not match the SHA-256 stored when it was written "
+            f"(stored {meta['sha256'][:12]}, found {found[:12]}); the file was damaged on disk or in a copy, "
+            "use another checkpoint (an earlier step_*.pt) or write it again"
+        )
 
 
 def load_checkpoint(

@@ -71,7 +71,8 @@ def test_corrupt_and_foreign_files_are_refused(tmp_path):
         load_checkpoint(tmp_path / "future.pt")
     cfg = json.loads(raw["config"])
     cfg["network"]["down_dims"] = [8, 16]
-    torch.save({**raw, "config": json.dumps(cfg)}, tmp_path / "mismatch.pt")
+    edited = {k: v for k, v in raw.items() if k != "integrity"}  # hand-edited: no digest (an old-style file)
+    torch.save({**edited, "config": json.dumps(cfg)}, tmp_path / "mismatch.pt")
     with pytest.raises(CheckpointError, match="weights do not match"):
         load_checkpoint(tmp_path / "mismatch.pt")
     with pytest.raises(CheckpointError, match="not found"):

@@ -1,8 +1,12 @@
 """Plot data of the Inspect tab for one reverse step: plain numpy tuples ready for a uPlot handle.
 
-Each function takes a :class:`~viewers.inspection.PolicyTrace`, a step index and an action
-dimension, and returns ``(x, y1, y2, ...)`` float64 arrays of equal length. The tab assigns them
-to its uPlot handles; nothing here touches viser.
+Each per-trace function takes a :class:`~viewers.inspection.PolicyTrace`, a step index and an
+action dimension, and returns ``(x, y1, y2, ...)`` float64 arrays of equal length; the set-level
+ones (schedules, numbers, Haar and band tables) take the whole
+:class:`~viewers.inspection.TraceSet` and have a column or series per traced entry, the
+reference first. The tab assigns them to its uPlot and Markdown handles; nothing here touches
+viser. Labels and colours come from :mod:`fgo_studio.registry`, band views from the methods'
+``has_branches`` and ``uses_cutoff``: no method is named here.
 
 uPlot draws lines, so bars are drawn as filled outlines: :func:`bar_outline` turns values per
 index into the corners of one bar per index, and two spectra are drawn side by side in each
@@ -115,8 +119,114 @@ def band_markdown(horizon: int, f_base: int, f_t: int, omega: float) -> str:
             f"output = (1 − ω)·base + ω·fine with ω = **{omega:.3f}**")
 
 
+def trace_method(t) -> str:
+    """The registered method of a :class:`~viewers.inspection.PolicyTrace` (its config's ``policy``)."""
+    return t.config.policy if t.config is not None else t.name
+
+
+def entry_label(name: str, method: str) -> str:
+    """What tables, toggles and plot titles call an entry: the method's label (``name == method``),
+    ``"<label> k"`` for the ``k``-th checkpoint of a method (entry ``<method>_k``), else
+    ``"<label> (name)"``."""
+    from fgo_studio.registry import method_label
+
+    label = method_label(method)
+    if name == method:
+        return label
+    head, _, k = name.rpartition("_")
+    if head == method and k.isdigit():
+        return f"{label} {k}"
+    return f"{label} ({name})"
+
+
+def trace_label(t) -> str:
+    """:func:`entry_label` of a trace."""
+    return entry_label(t.name, trace_method(t))
+
+
+def unique_entry_name(method: str, taken) -> str:
+    """``method`` when it is free among ``taken``, else ``method_2``, ``method_3``, ..."""
+    taken = set(taken)
+    if method not in taken:
+        return method
+    k = 2
+    while f"{method}_{k}" in taken:
+        k += 1
+    return f"{method}_{k}"
+
+
+def entry_colors(entries) -> dict[str, tuple[int, int, int]]:
+    """RGB of each ``(name, method)`` entry: the method's registry colour; a method's second,
+    third, ... entry is lighter (mixed 30 %, 60 % toward white) so they stay apart."""
+    from fgo_studio.registry import method_color
+
+    out: dict[str, tuple[int, int, int]] = {}
+    seen: dict[str, int] = {}
+    for name, method in entries:
+        k = seen.get(method, 0)
+        seen[method] = k + 1
+        out[name] = lighten(method_color(method), min(0.6, 0.3 * k))
+    return out
+
+
+def lighten(rgb, amount: float) -> tuple[int, int, int]:
+    """``rgb`` mixed ``amount`` (0–1) toward white."""
+    c = np.asarray(rgb, np.float64)
+    return tuple(int(round(v)) for v in c + (255.0 - c) * float(amount))
+
+
+def _pad(values: np.ndarray, n: int) -> np.ndarray:
+    """``values`` extended to length ``n`` with its last value (a trace with fewer reverse steps)."""
+    values = np.asarray(values, np.float64)
+    return values[:n] if len(values) >= n else np.concatenate([values, np.full(n - len(values), values[-1])])
+
+
+def schedule_series(entries) -> list[tuple[str, str, tuple[int, int, int]]]:
+    """The series of :func:`schedules_curves` after x: ``(entry name, "f_t" or "omega", colour)``;
+    every entry's ``f_t``, and ``ω_t·N`` of the entries whose method ``uses_cutoff``."""
+    from fgo_studio.registry import get_method
+
+    colors = entry_colors(entries)
+    out = []
+    for name, method in entries:
+        out.append((name, "f_t", colors[name]))
+        if get_method(method).uses_cutoff:
+            out.append((name, "omega", lighten(colors[name], 0.45)))
+    return out
+
+
+def schedules_curves(pair, step: int) -> tuple[np.ndarray, ...]:
+    """``(step index, *series of schedule_series, marker)`` over the reverse steps of every trace
+    of ``pair`` (a :class:`~viewers.inspection.TraceSet`); ``ω_t`` scaled by N as in
+    :func:`schedule_curves`; the marker spikes to N at ``step``."""
+    n = pair.n_steps
+    horizon = float(pair.reference.horizon)
+    ys = []
+    for name, kind, _ in schedule_series(trace_entries(pair)):
+        t = pair.traces[name]
+        ys.append(_pad(t.cutoffs if kind == "f_t" else t.weights * t.horizon, n))
+    mark = np.where(np.arange(n) == step, horizon, 0.0)
+    return (np.arange(n, dtype=np.float64), *ys, mark)
+
+
+def trace_entries(pair) -> tuple[tuple[str, str], ...]:
+    """``((entry name, method), ...)`` of a :class:`~viewers.inspection.TraceSet`, in order."""
+    return tuple((name, trace_method(t)) for name, t in pair.traces.items())
+
+
+def kfc_trace(pair):
+    """The first trace whose method ``uses_cutoff`` (the one the KFC bound is shown for), or ``None``."""
+    from fgo_studio.registry import METHODS
+
+    for t in pair.traces.values():
+        m = METHODS.get(trace_method(t))
+        if m is not None and m.uses_cutoff:
+            return t
+    return None
+
+
 def step_numbers(pair, step: int, dim: int | None) -> dict[str, dict[str, float]]:
-    """Per policy: ``t, f_t, ω_t``, energy of ``x_t`` above ``f_t``, Haar energy per band of x̂0."""
+    """Per entry: ``t, f_t, ω_t``, energy of ``x_t`` above ``f_t``, Haar energy per band of x̂0."""
     out: dict[str, dict[str, float]] = {}
     for name, t in pair.traces.items():
         s = min(step, t.n_steps - 1)
@@ -127,40 +237,71 @@ def step_numbers(pair, step: int, dim: int | None) -> dict[str, dict[str, float]
 
 
 def numbers_markdown(pair, step: int, dim: int | None, nums: dict | None = None) -> str:
-    """The Numbers section: this step's values and the final chunks' metrics, DP3 beside FGO."""
+    """The Numbers section: this step's values and the final chunks' metrics, a column per traced
+    entry (the reference first), and each other entry's distance to the reference."""
     from viewers.chunk_views import chunk_distance
 
     nums = nums or step_numbers(pair, step, dim)
-    d, f = pair.dp3, pair.fgo
-    md, mf = d.final_metrics, f.final_metrics
-    s = min(step, d.n_steps - 1, f.n_steps - 1)
+    ts = list(pair.traces.values())
+    names = [t.name for t in ts]
+    ms = [t.final_metrics for t in ts]
+
+    def row(head: str, cells) -> str:
+        return f"| {head} | " + " | ".join(str(c) for c in cells) + " |"
+
     rows = [
-        "| | DP3 | FGO |", "|---|---|---|",
-        f"| t | {nums['dp3']['t']} | {nums['fgo']['t']} |",
-        f"| f_t | {nums['dp3']['f_t']} | {nums['fgo']['f_t']} |",
-        f"| ω_t | {nums['dp3']['omega']:.3f} | {nums['fgo']['omega']:.3f} |",
-        f"| x_t energy ≥ f_t | {nums['dp3']['energy_above']:.1%} | {nums['fgo']['energy_above']:.1%} |",
-        f"| final ATV | {md['atv']:.4f} | {mf['atv']:.4f} |",
-        f"| final JerkRMS (m/s³) | {md['jerk_rms']:.1f} | {mf['jerk_rms']:.1f} |",
-        f"| network evals | {d.n_network_evaluations} | {f.n_network_evaluations} |",
-        f"| trace time (s) | {d.seconds:.2f} | {f.seconds:.2f} |",
+        row("", [md_label(t) for t in ts]), "|---" * (len(ts) + 1) + "|",
+        row("t", [nums[n]["t"] for n in names]),
+        row("f_t", [nums[n]["f_t"] for n in names]),
+        row("ω_t", [f"{nums[n]['omega']:.3f}" for n in names]),
+        row("x_t energy ≥ f_t", [f"{nums[n]['energy_above']:.1%}" for n in names]),
+        row("final ATV", [f"{m['atv']:.4f}" for m in ms]),
+        row("final JerkRMS (m/s³)", [f"{m['jerk_rms']:.1f}" for m in ms]),
+        row("network evals", [t.n_network_evaluations for t in ts]),
+        row("trace time (s)", [f"{t.seconds:.2f}" for t in ts]),
     ]
-    rows.append(f"\nweights: DP3 {_short(d.label)} · FGO {_short(f.label)}  \n"
-                f"‖x̂0 FGO − DP3‖ (action units): this step **{chunk_distance(f.action['x0_hat'][s], d.action['x0_hat'][s]):.4f}**, "
-                f"final **{chunk_distance(f.final_action, d.final_action):.4f}**  \n"
-                "ATV over all dims of the final chunk; JerkRMS of its positions (dims 0–2) at 20 Hz.")
-    return "\n".join(rows)
+    ref = ts[0]
+    lines = ["", "weights: " + " · ".join(f"{md_label(t)} {_short(t.label)}" for t in ts)]
+    for t in ts[1:]:
+        s = min(step, ref.n_steps - 1, t.n_steps - 1)
+        lines.append(f"‖x̂0 {md_label(t)} − {md_label(ref)}‖ (action units): this step "
+                     f"**{chunk_distance(t.action['x0_hat'][s], ref.action['x0_hat'][s]):.4f}**, "
+                     f"final **{chunk_distance(t.final_action, ref.final_action):.4f}**")
+    lines.append("ATV over all dims of the final chunk; JerkRMS of its positions (dims 0–2) at 20 Hz.")
+    return "\n".join(rows) + "\n" + "  \n".join(lines)
 
 
 def haar_markdown(pair, step: int, dim: int | None, nums: dict | None = None) -> str:
-    """Energy per Haar band of x̂0 and x_t (normalised units) for both policies at this step."""
+    """Energy per Haar band of x̂0 and x_t (normalised units) for every traced entry at this step."""
     nums = nums or step_numbers(pair, step, dim)
-    bands = haar_band_names(pair.fgo.horizon)
+    bands = haar_band_names(pair.reference.horizon)
     rows = ["| energy | " + " | ".join(bands) + " |", "|---|" + "---|" * len(bands)]
-    for p in ("dp3", "fgo"):
+    for name, t in pair.traces.items():
         for c, key in (("x̂0", "haar_x0"), ("x_t", "haar_xt")):
-            rows.append(f"| {p.upper()} {c} | " + " | ".join(f"{v:.2f}" for v in nums[p][key]) + " |")
+            rows.append(f"| {md_label(t)} {c} | " + " | ".join(f"{v:.2f}" for v in nums[name][key]) + " |")
     return "\n".join(rows)
+
+
+def bands_markdown(pair, step: int) -> str:
+    """The band diagram (:func:`band_markdown`) of every entry whose method ``has_branches``."""
+    from fgo_studio.registry import METHODS
+
+    parts = []
+    for t in pair.traces.values():
+        m = METHODS.get(trace_method(t))
+        if m is None or not m.has_branches:
+            continue
+        s = min(step, t.n_steps - 1)
+        parts.append(f"**{md_label(t)} bands at this step**  \n"
+                     + band_markdown(t.horizon, t.f_base, int(t.cutoffs[s]), float(t.weights[s])))
+    return "  \n\n".join(parts) if parts else "No traced method blends branch outputs (no band diagram)."
+
+
+def md_label(t) -> str:
+    """:func:`trace_label` escaped for Markdown."""
+    from viewers.widgets.status import md_escape
+
+    return md_escape(trace_label(t))
 
 
 def _short(label: str) -> str:

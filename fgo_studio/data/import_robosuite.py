@@ -29,6 +29,7 @@ import numpy as np
 from fgo_studio.atomic import atomic_write_text
 from fgo_studio.errors import DatasetError
 from fgo_studio.data.schema import SIM_STATE_KEY
+from fgo_studio.data.sim_env import MODEL_SEED, make_dataset_env, observe_states, use_model
 from fgo_studio.data.store import ReplayStore
 
 
@@ -174,16 +175,6 @@ def demo_model(own, xml: str | bytes | None) -> tuple[str | None, str]:
     return fixed, "scene rebuilt from model_file (it differs from FGO Studio's model)"
 
 
-def use_model(env, xml: str) -> None:
-    """Load an MJCF ``xml`` into ``env`` (robosuite's ``reset_from_xml_string``) and rebuild its renderer."""
-    had_cameras = env.pipeline.cameras is not None
-    env.pipeline.close()
-    env.raw.reset_from_xml_string(xml)
-    env.raw.sim.forward()
-    if had_cameras:
-        env.pipeline.ensure_renderer()
-
-
 def base_pose(env) -> tuple[np.ndarray, np.ndarray]:
     """World pose of robot0's base (position (3,), rotation (3, 3)): the frame of input_ref_frame='base'."""
     robot = env.raw.robots[0]
@@ -219,8 +210,6 @@ def import_robosuite(
     import h5py
     from tqdm import tqdm
 
-    from fgo_studio.data.render import observe_states
-    from fgo_studio.data.sim_env import MODEL_SEED, make_dataset_env
     from fgo_studio.sim.actions import abs10_from_delta7, make_abs10, matrix_from_axis_angle
     from fgo_studio.sim.tasks import get_task
 

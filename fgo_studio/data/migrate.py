@@ -12,7 +12,9 @@ which leaves a dataset that opens as either the old or the new schema (never hal
 
 Hard links are safe because zarr's ``DirectoryStore`` never writes into an existing file: it
 writes a temporary file and renames it over the old one. A process killed at any point leaves a
-dataset that opens; running ``migrate`` again finishes the job.
+dataset that opens; running ``migrate`` again finishes the job. The marker and step 4
+(:func:`~fgo_studio.data.migrate_pending.finish_pending`, which every ``mode="a"`` open of the
+store also runs) live in :mod:`fgo_studio.data.migrate_pending`, below both this module and the store.
 """
 
 from __future__ import annotations
@@ -25,10 +27,9 @@ from typing import Any, Callable
 
 from fgo_studio.atomic import atomic_write_json
 from fgo_studio.errors import DatasetError
+from fgo_studio.data.migrate_pending import MARKER, TMP_DIR, finish_pending
 from fgo_studio.data.schema import LEGACY_SIM_STATE_KEY, SCHEMA_VERSION, SIM_STATE_KEY
-
-MARKER = ".migrate.json"
-TMP_DIR = ".migrate.tmp"
+from fgo_studio.data.store import ReplayStore
 
 
 def _link_tree(src: str, dst: str) -> None:
@@ -47,24 +48,6 @@ def _rename_key(d: dict, old: str, new: str) -> dict:
     return {(new if k == old else k): v for k, v in d.items()}
 
 
-def finish_pending(path: str) -> bool:
-    """Finish a migration whose commit happened but whose cleanup did not; returns True if one was."""
-    marker = os.path.join(path, MARKER)
-    if not os.path.isfile(marker):
-        return False
-    with open(os.path.join(path, ".zattrs")) as f:
-        version = json.load(f).get("schema_version")
-    if version != SCHEMA_VERSION:
-        return False
-    with open(marker) as f:
-        rec = json.load(f)
-    for old in rec.get("moves", {}):
-        shutil.rmtree(os.path.join(path, "data", old), ignore_errors=True)
-    shutil.rmtree(os.path.join(path, TMP_DIR), ignore_errors=True)
-    os.remove(marker)
-    return True
-
-
 def migrate_dataset(path: str | os.PathLike, on_step: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Upgrade the dataset at ``path`` to :data:`SCHEMA_VERSION` in place.
 
@@ -76,8 +59,6 @@ def migrate_dataset(path: str | os.PathLike, on_step: Callable[[str], None] | No
     Returns ``{"path", "from", "to", "changed"}``. Raises ``DatasetError`` when the folder is not a
     dataset, is open for append elsewhere, or holds a schema this version cannot upgrade.
     """
-    from fgo_studio.data.store import ReplayStore
-
     path = os.fspath(path)
     step = on_step or (lambda name: None)
     ReplayStore.open(path, mode="r")  # validates: a dataset of a readable schema

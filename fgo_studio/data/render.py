@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from typing import Callable, Literal, Sequence
+from typing import Literal, Sequence
 
 import numpy as np
 
 from fgo_studio.errors import DatasetError
 from fgo_studio.data.schema import NO_SIM_STATE, SIM_STATE_KEY
+from fgo_studio.data.sim_env import MODEL_SEED, make_dataset_env, observe_states, use_model  # observe_states: also render's (docs/interfaces.md)
 from fgo_studio.data.store import ReplayStore
 
 RenderMode = Literal["pointcloud", "lowdim"]
@@ -64,24 +65,6 @@ def dataset_spec(task: str, render: dict | None):
                        render.get("camera_size") or None, bool(render.get("drop_static", False)))
 
 
-def observe_states(env, states: np.ndarray, on_step: Callable[[], None] | None = None) -> dict[str, np.ndarray]:
-    """Observations of every state: ``states (T, S) float64`` → ``{key: (T, *shape)}``.
-
-    ``env`` is a :class:`fgo_studio.sim.env.SimEnv`; its pipeline decides the keys. Also returns
-    ``joint_pos (T, 7) float64``.
-    """
-    frames: dict[str, list[np.ndarray]] = {}
-    for s in states:
-        env.set_state(s)
-        obs = env.observe()
-        obs["joint_pos"] = env.joint_positions()
-        for k, v in obs.items():
-            frames.setdefault(k, []).append(v)
-        if on_step is not None:
-            on_step()
-    return {k: np.stack(v) for k, v in frames.items()}
-
-
 def render_dataset(
     path: str,
     cameras: Sequence[str] | None = None,
@@ -112,7 +95,6 @@ def render_dataset(
     from tqdm import tqdm
 
     from fgo_studio.errors import ConfigError, ObservationError
-    from fgo_studio.data.sim_env import MODEL_SEED, make_dataset_env
 
     probe = ReplayStore.open(path, mode="r")
     if SIM_STATE_KEY not in probe.keys():
@@ -148,8 +130,6 @@ def render_dataset(
             for i in range(first, store.n_episodes):
                 todo = [k for k in shapes if start[k] <= i]
                 if models and models.get(str(i)) != current:
-                    from fgo_studio.data.import_robosuite import use_model
-
                     rel = models.get(str(i))
                     use_model(env, own_xml if rel is None else open(os.path.join(path, rel)).read())
                     current = rel

@@ -5,9 +5,15 @@ example) from NumPy's global generator, and those are not part of the flattened 
 Rendering a dataset's states in another process therefore needs the same model: every env the
 data layer builds is constructed with the global generator seeded with ``MODEL_SEED`` (stored
 in the dataset as the ``model_seed`` attribute), then the generator is restored.
+
+It also holds what both rendering (:mod:`~fgo_studio.data.render`) and importing
+(:mod:`~fgo_studio.data.import_robosuite`) do with such an env: observe a sequence of stored
+states (:func:`observe_states`) and load a demo's own MJCF model (:func:`use_model`).
 """
 
 from __future__ import annotations
+
+from typing import Callable
 
 import numpy as np
 
@@ -36,3 +42,31 @@ def make_dataset_env(spec, obs_mode: str = "lowdim", model_seed: int = MODEL_SEE
         return make_env(spec, obs_mode=obs_mode, seed=None, render=render)
     finally:
         np.random.set_state(saved)
+
+
+def observe_states(env, states: np.ndarray, on_step: Callable[[], None] | None = None) -> dict[str, np.ndarray]:
+    """Observations of every state: ``states (T, S) float64`` → ``{key: (T, *shape)}``.
+
+    ``env`` is a :class:`fgo_studio.sim.env.SimEnv`; its pipeline decides the keys. Also returns
+    ``joint_pos (T, 7) float64``.
+    """
+    frames: dict[str, list[np.ndarray]] = {}
+    for s in states:
+        env.set_state(s)
+        obs = env.observe()
+        obs["joint_pos"] = env.joint_positions()
+        for k, v in obs.items():
+            frames.setdefault(k, []).append(v)
+        if on_step is not None:
+            on_step()
+    return {k: np.stack(v) for k, v in frames.items()}
+
+
+def use_model(env, xml: str) -> None:
+    """Load an MJCF ``xml`` into ``env`` (robosuite's ``reset_from_xml_string``) and rebuild its renderer."""
+    had_cameras = env.pipeline.cameras is not None
+    env.pipeline.close()
+    env.raw.reset_from_xml_string(xml)
+    env.raw.sim.forward()
+    if had_cameras:
+        env.pipeline.ensure_renderer()
