@@ -61,7 +61,9 @@ def test_bench_sampling_prints_table_and_json():
     assert data["fgo_over_dp3_train_step"] == data["train_step_ratio_vs_baseline"]["fgo"] > 0
     lo, hi = data["train_step_ratio_p25_p75"]["fgo"]
     assert lo <= data["fgo_over_dp3_train_step"] <= hi
-    assert "FGO/DP3 = " in r.stderr and "median of 3 paired steps, p25–p75" in r.stderr
+    ci_lo, ci_hi = data["train_step_ratio_ci95"]["fgo"]
+    assert ci_lo <= data["fgo_over_dp3_train_step"] <= ci_hi and data["train_step_cpu_ratio_vs_baseline"]["fgo"] > 0
+    assert "FGO/DP3 = " in r.stderr and "median of 3 paired steps, p25–p75" in r.stderr and "95% CI of the median" in r.stderr
 
 
 @pytest.fixture

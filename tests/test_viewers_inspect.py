@@ -1,4 +1,5 @@
-"""The Inspect tab for real: tiny DP3/FGO checkpoints trained here, an in-process studio, headless Chromium."""
+"""The Inspect tab for real: tiny DP3/FGO checkpoints trained here, an in-process studio, headless Chromium
+(the browser test only; the others drive the panel in-process)."""
 
 from __future__ import annotations
 
@@ -12,8 +13,6 @@ import pytest
 from _inspect_helpers import INFERENCE_STEPS, train_tiny_pair
 from tests._browser import chromium_page, needs_chromium, wait_until
 from fgo_studio.frequency import dct
-
-pytestmark = needs_chromium
 
 
 @pytest.fixture(scope="module")
@@ -53,6 +52,7 @@ def normalise_action(policy, x: np.ndarray) -> np.ndarray:
     return policy.normalizer.normalize("action", torch.as_tensor(x, dtype=torch.float32)).numpy().astype(np.float64)
 
 
+@needs_chromium
 @pytest.mark.slow  # about 4 min on the shared 2-core machine (software WebGL makes every click slow)
 def test_inspect_tab_in_the_browser(app, page, workspace, tmp_path):
     _, _, dp3, fgo = workspace
@@ -134,6 +134,77 @@ def test_untrained_weights_dataset_frame_cache_and_errors(app, workspace):
     assert "frame 999 out of range" in ins.last_error
 
 
+def test_a_third_checkpoint_is_traced_beside_the_default_two(app, workspace):
+    """Issue 21: Add checkpoint appends an entry (named after the checkpoint's method) that is traced
+    from the same x_T, drawn in the scene and listed in every per-entry view."""
+    from viewers.inspection import CHUNKS
+
+    _, ds, dp3, fgo = workspace
+    ins = app.panel("Inspect")
+    inputs = dict(dp3=dp3, fgo=fgo, source="dataset", dataset=ds, episode=0, frame=3, seed=7)
+    ins.last_error = None  # an earlier test's deliberate error
+    try:
+        assert ins.remove_button.disabled and not ins.extras_md.visible
+        assert ins.dp3_picker is ins.pickers["dp3"] and ins.fgo_picker is ins.pickers["fgo"]
+        assert ins.dp3_picker.dropdown.label == "DP3 checkpoint" and ins.fgo_picker.dropdown.label == "FGO checkpoint"
+        assert ins.add_checkpoint(fgo).result(timeout=60) == "fgo_2"  # the FGO entry is taken
+        assert ins.extras == [("fgo_2", fgo)] and ins.inputs()["extra"] == [("fgo_2", fgo)]
+        assert not ins.remove_button.disabled and "FGO 2" in ins.extras_md.content
+        tp = ins.request(**inputs).result(timeout=180)
+        assert ins.last_error is None, ins.last_error
+        assert tp.names == ("dp3", "fgo", "fgo_2") and tp.reference is tp.dp3
+        assert tp.fgo_2.label == fgo and tp.fgo_2.config.policy == "fgo"
+        for t in tp.traces.values():  # all from the same x_T
+            assert t.n_steps == INFERENCE_STEPS
+            np.testing.assert_array_equal(t.normalised["x_t"][0], tp.dp3.normalised["x_t"][0])
+        # the same weights from the same x_T and seed: the same chunks as the FGO entry
+        np.testing.assert_allclose(tp.fgo_2.final_action, tp.fgo.final_action, atol=1e-5)
+
+        # per-entry widgets: toggles, plots (branch outputs for methods with branches only), schedules
+        assert list(ins.policy_toggles) == ["dp3", "fgo", "fgo_2"]
+        assert ins.policy_toggles["fgo_2"].label == "Show FGO 2 paths"
+        assert set(ins.plots["fgo_2"]) == {"chunks", "dct", "haar", "branches"} and "branches" not in ins.plots["dp3"]
+        assert len(ins.schedule_plot.data) == 1 + 3 + 2 + 1  # x, f_t of each, ω_t·N of the two FGOs, marker
+
+        # its paths are in the scene and follow the step
+        handles = app.server.scene._handle_from_node_name
+        for c in CHUNKS:
+            for kind in ("path", "nodes"):
+                assert f"/inspect/fgo_2/{c}/{kind}" in handles
+        ins.set_step(2)
+        wait_until(lambda: ins.step == 2, what="step 2")
+        np.testing.assert_allclose(ins.node_positions("fgo_2", "x0_hat"), tp.fgo_2.action["x0_hat"][2][:, :3], atol=1e-6)
+        np.testing.assert_allclose(ins.plots["fgo_2"]["chunks"].data[4], tp.fgo_2.action["x0_hat"][2][:, 0], atol=1e-6)
+        assert handles["/inspect/fgo_2/x0_hat/nodes"].visible
+        ins.policy_toggles["fgo_2"].value = False
+        wait_until(lambda: not handles["/inspect/fgo_2/x0_hat/nodes"].visible, what="the FGO 2 paths hidden")
+        assert handles["/inspect/fgo/x0_hat/nodes"].visible
+
+        # the numbers, Haar table, band diagram and step line list it
+        header = ins.numbers_md.content.splitlines()[0]
+        assert header == "|  | DP3 | FGO | FGO 2 |"
+        assert "‖x̂0 FGO 2 − DP3‖" in ins.numbers_md.content and "‖x̂0 FGO − DP3‖" in ins.numbers_md.content
+        assert "| FGO 2 x̂0 |" in ins.haar_md.content
+        assert "**FGO 2 bands at this step**" in ins.band_md.content and "DP3 bands" not in ins.band_md.content
+        assert "FGO 2: t = " in ins.step_md.content
+
+        # a fourth entry of the baseline's method; removing the extras returns to the default view
+        assert ins.add_checkpoint(dp3).result(timeout=60) == "dp3_2"
+        tp4 = ins.request(**inputs).result(timeout=180)
+        assert tp4.names == ("dp3", "fgo", "fgo_2", "dp3_2") and "branches" not in ins.plots["dp3_2"]
+        assert ins.policy_toggles["fgo_2"].value is False  # kept through the rebuild
+        ins.remove_extras()
+        tp2 = ins.request(**inputs).result(timeout=180)
+        assert tp2.names == ("dp3", "fgo") and list(ins.plots) == ["dp3", "fgo"]
+        assert "/inspect/fgo_2/x0_hat/path" not in handles and "/inspect/dp3_2/x0_hat/path" not in handles
+        assert ins.numbers_md.content.splitlines()[0] == "|  | DP3 | FGO |"
+    finally:
+        ins.remove_extras()
+    with pytest.raises(Exception):
+        ins.add_checkpoint(str(workspace[0] / "missing.pt")).result(timeout=60)
+    assert "checkpoint not found" in ins.last_error and ins.extras == []
+
+
 def test_playback_keeps_its_rate_while_traces_compute(app):
     sim, ins = app.panel("Simulation"), app.panel("Inspect")
     sim.stop()
@@ -166,3 +237,17 @@ def test_playback_keeps_its_rate_while_traces_compute(app):
     # On the sim worker the traces would stop playback for their whole duration (rate ≈ idle ×
     # (1 − trace share) ≈ a third here); on the compute worker only GIL and CPU sharing remain.
     assert busy >= 0.5 * idle, f"playback fell from {idle:.1f} Hz to {busy:.1f} Hz while traces were computed"
+
+
+def test_entry_names_labels_and_colours():
+    from fgo_studio.registry import method_color
+    from viewers.inspect_plots import entry_colors, entry_label, unique_entry_name
+
+    assert unique_entry_name("fgo", ["dp3", "fgo"]) == "fgo_2"
+    assert unique_entry_name("fgo", ["dp3", "fgo", "fgo_2"]) == "fgo_3"
+    assert unique_entry_name("dp3", ["fgo"]) == "dp3"
+    assert entry_label("dp3", "dp3") == "DP3" and entry_label("fgo_2", "fgo") == "FGO 2"
+    assert entry_label("smooth", "fgo") == "FGO (smooth)"
+    colors = entry_colors([("dp3", "dp3"), ("fgo", "fgo"), ("fgo_2", "fgo")])
+    assert colors["dp3"] == method_color("dp3") and colors["fgo"] == method_color("fgo")
+    assert colors["fgo_2"] != colors["fgo"] and all(b >= a for a, b in zip(colors["fgo"], colors["fgo_2"]))  # lighter

@@ -25,8 +25,10 @@ timings (``<m>_auto``).
 The training step (loss + backward + AdamW) is timed ``--train-steps`` times per method after
 ``--train-warmup`` steps, the methods interleaved (one step of each in turn, the order reversed
 every other repetition). Its ratio is the median over the repetitions of each repetition's step
-time against the baseline's step of the same repetition, printed with the repetitions and the
-p25–p75 of those per-repetition ratios.
+time against the baseline's step of the same repetition, printed with the repetitions, the
+p25–p75 of those per-repetition ratios and a distribution-free 95 % interval of their median;
+the same ratio in the process's CPU time (not inflated by other processes taking the cores)
+follows.
 
 JSON: the generic entries are keyed by method (``ratio_vs_baseline``, ``sampling_ms``,
 ``train_step_ms``, ``train_step_ratio_vs_baseline``, ...); the flat keys older consumers read
@@ -122,6 +124,17 @@ def _quartiles(xs: list[float]) -> tuple[float, float, float]:
         return s[lo] + (s[hi] - s[lo]) * (i - lo)
 
     return q(0.25), q(0.5), q(0.75)
+
+
+def median_ci95(xs: list[float]) -> tuple[float, float]:
+    """Distribution-free 95 % confidence interval of the median of ``xs``: the order statistics of
+    ranks n/2 ∓ 0.98·√n (rank n/2 + 1 + 0.98·√n above), rounded and clipped to the sample."""
+    s = sorted(xs)
+    n = len(s)
+    half = 0.98 * n ** 0.5
+    lo = min(max(round(n / 2 - half), 1), n)
+    hi = min(max(round(n / 2 + 1 + half), 1), n)
+    return s[lo - 1], s[hi - 1]
 
 
 def run(cfg: BenchSamplingConfig) -> dict:
@@ -271,11 +284,12 @@ def run(cfg: BenchSamplingConfig) -> dict:
     models = {m: build(m).train() for m in methods}
     opts = {k: torch.optim.AdamW(mod.parameters(), lr=1e-4, fused=True) for k, mod in models.items()}
     step_times: dict[str, list[float]] = {k: [] for k in models}
+    step_cpu: dict[str, list[float]] = {k: [] for k in models}  # CPU time of this process: immune to being descheduled
     for i in range(cfg.train_warmup + cfg.train_steps):
         for k in (methods if i % 2 == 0 else methods[::-1]):
             mod = models[k]
             sync()
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             loss = mod.compute_loss(batch, generator=g)
             opts[k].zero_grad(set_to_none=True)
             loss.backward()
@@ -283,8 +297,12 @@ def run(cfg: BenchSamplingConfig) -> dict:
             sync()
             if i >= cfg.train_warmup:
                 step_times[k].append(time.perf_counter() - t0)
+                step_cpu[k].append(time.process_time() - c0)
     train_q = {k: tuple(1e3 * q for q in _quartiles(v)) for k, v in step_times.items()}
-    ratio_q = {m: _quartiles([a / b for a, b in zip(step_times[m], step_times[base])]) for m in methods if m != base}
+    paired = {m: [a / b for a, b in zip(step_times[m], step_times[base])] for m in methods if m != base}
+    paired_cpu = {m: [a / b for a, b in zip(step_cpu[m], step_cpu[base]) if b > 0] for m in methods if m != base}
+    ratio_q = {m: _quartiles(v) for m, v in paired.items()}
+    cpu_q = {m: _quartiles(v) for m, v in paired_cpu.items() if v}
 
     ratio_vs_baseline = {m: round(sampling_ms[m] / sampling_ms[base], 4) for m in methods}
     variant_vs_baseline = {v: round(t / med[base], 4) for v, t in med.items()}
@@ -342,6 +360,11 @@ def run(cfg: BenchSamplingConfig) -> dict:
         "train_warmup": cfg.train_warmup,
         "train_step_ratio_vs_baseline": {m: round(q[1], 4) for m, q in ratio_q.items()},
         "train_step_ratio_p25_p75": {m: [round(q[0], 4), round(q[2], 4)] for m, q in ratio_q.items()},
+        "train_step_ratio_ci95": {m: [round(x, 4) for x in median_ci95(v)] for m, v in paired.items()},
+        "train_step_cpu_ms": {k: round(1e3 * statistics.median(v), 3) for k, v in step_cpu.items()},
+        "train_step_cpu_ratio_vs_baseline": {m: round(q[1], 4) for m, q in cpu_q.items()},
+        "train_step_cpu_ratio_p25_p75": {m: [round(q[0], 4), round(q[2], 4)] for m, q in cpu_q.items()},
+        "train_step_cpu_ratio_ci95": {m: [round(x, 4) for x in median_ci95(paired_cpu[m])] for m in cpu_q},
     })
     for m, q in ratio_q.items():
         out[f"{m}_over_{base}_train_step"] = round(q[1], 4)
@@ -381,9 +404,14 @@ def format_table(r: dict) -> str:
                  f"after {r['train_warmup']} warm-up): " + ", ".join(
                      f"{method_label(m)} {ts[m]:.2f} ms (p25–p75 {tq[m][0]:.2f}–{tq[m][1]:.2f})" for m in r["methods"]))
     for m in others:
-        q = r["train_step_ratio_p25_p75"][m]
+        q, ci = r["train_step_ratio_p25_p75"][m], r["train_step_ratio_ci95"][m]
         lines.append(f"  {method_label(m)}/{bl} = {r['train_step_ratio_vs_baseline'][m]:.3f} (median of "
-                     f"{r['train_steps']} paired steps, p25–p75 {q[0]:.3f}–{q[1]:.3f})")
+                     f"{r['train_steps']} paired steps, p25–p75 {q[0]:.3f}–{q[1]:.3f}, 95% CI of the median "
+                     f"{ci[0]:.3f}–{ci[1]:.3f})")
+        if m in r.get("train_step_cpu_ratio_vs_baseline", {}):
+            cq, cci = r["train_step_cpu_ratio_p25_p75"][m], r["train_step_cpu_ratio_ci95"][m]
+            lines.append(f"  {method_label(m)}/{bl} in CPU time = {r['train_step_cpu_ratio_vs_baseline'][m]:.3f} "
+                         f"(p25–p75 {cq[0]:.3f}–{cq[1]:.3f}, 95% CI of the median {cci[0]:.3f}–{cci[1]:.3f})")
     return "\n".join(lines)
 
 
