@@ -22,7 +22,8 @@ optimiser and RNG states) and ``read_checkpoint`` recomputes it after ``torch.lo
 is over a canonical walk of the loaded values, not over the file's bytes, so it does not depend
 on how torch lays out its zip and it is computed from the tensors already in memory (no second
 read of the file); see :func:`content_sha256`. It costs one SHA-256 pass over the tensors' bytes
-(about 0.1-0.3 s for a 91 MB paper-size checkpoint). Files written before this field existed
+on save and on load (for a 91 MB paper-size checkpoint about 0.05 s on a CPU with SHA extensions,
+0.5 s on one without). Files written before this field existed
 (no ``integrity`` entry) load as before, unchecked; the field is optional, so ``format_version``
 stays 1 and older fgo_studio versions read the new files.
 """

@@ -13,7 +13,9 @@ root holding:
 States: ``queued → running → finished | failed | cancelled`` (a queued job may also be
 cancelled). At most ``max_concurrent`` jobs run at once; :meth:`JobManager.tick` starts queued
 jobs when a slot frees and marks a running job whose process died without a final status as
-``failed``. Train and eval workers take a fair share of the cores as torch threads, counting the
+``failed``. A train job whose run folder another process is writing (it holds ``RUN/.lock``,
+:class:`trainers.run_folder.RunLock`) is not started: it turns ``failed`` with that one line as
+its ``error``. Train and eval workers take a fair share of the cores as torch threads, counting the
 other jobs and fgo-studio commands running (:mod:`fgo_studio.cpu`). Cancel sends SIGTERM; the worker finishes its current step, checkpoints and exits 0
 with status ``cancelled``.
 """
@@ -32,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from fgo_studio.errors import ConfigError, FGOStudioError
-from trainers.run_folder import EventReader, RunFolder, read_json, write_json_atomic
+from trainers.run_folder import EventReader, RunFolder, lock_holder, read_json, write_json_atomic
 
 JOB_KINDS = ("train", "eval", "render", "generate", "command")
 STATES = ("queued", "running", "finished", "failed", "cancelled")
@@ -169,6 +171,13 @@ class JobManager:
 
     def _spawn(self, rec: JobRecord) -> JobRecord:
         run = RunFolder(rec.run_dir)
+        if rec.kind == "train":
+            held = lock_holder(run.root)
+            if held:  # another process is writing this run folder: fail at once, write nothing there
+                rec.state, rec.error, rec.started = "failed", held, time.time()
+                rec.ended = rec.started
+                self._save(rec)
+                return rec
         try:
             spec = read_json(run.root / "spec.json", "job spec")
         except FGOStudioError:
@@ -259,8 +268,7 @@ class JobManager:
                 for r in recs:
                     if running >= self.max_concurrent:
                         break
-                    if r.state == "queued":
-                        self._spawn(r)
+                    if r.state == "queued" and self._spawn(r).state == "running":
                         running += 1
             finally:
                 fcntl.flock(lock, fcntl.LOCK_UN)

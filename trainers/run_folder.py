@@ -196,8 +196,10 @@ class RunLock:
             who = f"pid {h.get('pid')} on {h.get('host')}"
             if h.get("what"):
                 who += f" ({h['what']}"
-                if h.get("since"):
+                try:
                     who += time.strftime(", since %Y-%m-%d %H:%M:%S", time.localtime(float(h["since"])))
+                except (KeyError, TypeError, ValueError, OverflowError, OSError):
+                    pass
                 who += ")"
         return (f"run folder {self.run.root} is in use by {who}, which holds {self.run.lock}; "
                 "one process writes a run at a time: wait for it to end or cancel it, or choose another --out")

@@ -14,6 +14,19 @@ interrupted run that resumes ends where an uninterrupted one would.
 run: ``setup`` (data, policy, optimiser, resume, ``config.json``), ``step``, ``validate``,
 ``checkpoint``, ``evaluate`` (in-training rollouts) and ``fit`` (the loop and the final status).
 
+One writer per run folder: rank 0 holds an exclusive lock on ``RUN/.lock``
+(:class:`trainers.run_folder.RunLock`) from before it touches any file of the run until
+:func:`train` returns; a second ``train`` on the same ``--out`` (``--resume`` or not) is refused
+with :class:`trainers.run_folder.RunFolderLocked` (a ``ConfigError``: one line naming the
+holder's pid and host, exit code 2), on every rank.
+
+Checkpoint files are never written in place: ``step_XXXXXXX.pt`` is written by
+:func:`fgo_studio.checkpoint.save_checkpoint` (temporary file, fsync, ``os.replace``) and
+``latest.pt`` / ``best.pt`` are hard links to it, each (re)pointed by linking a temporary name and
+``os.replace``-ing it (:func:`_link_or_copy`). A rewrite of any of these names therefore makes a
+new inode and leaves the files other names point at untouched; only bit rot of the one inode
+reaches all its names, and the checkpoint's content digest reports it on load.
+
 Cancellation: pass a :class:`trainers.cancel.CancelToken`. When it is set (SIGTERM in a job),
 the current step finishes, a checkpoint is written, and :func:`train` returns with status
 ``"cancelled"``. Under ``torchrun`` the flag is shared by all ranks; rank 0 writes checkpoints
@@ -40,7 +53,7 @@ from fgo_studio.errors import CheckpointError, ConfigError, DatasetError
 from trainers.cancel import CancelToken
 from trainers.data_order import BatchOrder, collate
 from trainers.distributed import DistInfo, any_flag, setup, teardown
-from trainers.run_folder import EventLog, RunFolder, write_json_atomic
+from trainers.run_folder import EventLog, RunFolder, RunFolderLocked, RunLock, write_json_atomic
 from trainers.train_config import TrainConfig
 
 LOWDIM_KEYS = ("agent_pos", "object_state")
@@ -111,7 +124,11 @@ class _LossModule(nn.Module):
 
 
 def _link_or_copy(src: Path, dst: Path) -> None:
-    """Make ``dst`` the same file as ``src`` atomically (hard link to a temp name, fsync, then rename)."""
+    """Make ``dst`` the same file as ``src`` atomically (hard link to a temp name, fsync, then rename).
+
+    ``dst`` is replaced, never written: whatever file it named before (another step's checkpoint)
+    keeps its content. Where hard links are not supported, ``dst`` becomes a copy (same steps).
+    """
     with atomic_path(dst, suffix=".link") as tmp:
         os.remove(tmp)  # atomic_path reserved the name; os.link needs it free
         try:
@@ -176,6 +193,8 @@ class Trainer:
         self.cancel = cancel or CancelToken()
         self.progress = progress
         self.run = RunFolder(cfg.out)
+        self.lock = RunLock(cfg.out, what="fgo-studio train" + (" --resume" if cfg.resume else ""))
+        self._lock_checked = False
         self.log: EventLog | None = None
         self.step_n = 0
         self.best_val = math.inf
@@ -185,9 +204,17 @@ class Trainer:
 
     # ------------------------------------------------------------------ setup
     def setup(self) -> "Trainer":
-        """Open the data, build the policy, EMA, optimiser and LR schedule, resume, write config.json."""
+        """Lock the run folder, open the data, build the policy, EMA, optimiser and LR schedule, resume,
+        write config.json. Nothing in the run folder is written before the lock is held."""
+        if self.run.root.exists() and not self.info.distributed:  # (ranks take it at one place: one collective)
+            self._lock_run_folder()  # refuse a second writer before anything else
         self._check_run_folder()
         self._setup_data()
+        self._lock_run_folder()  # a new folder: created only now that the dataset is known to be good
+        self._check_run_folder()  # again under the lock: another writer may have just finished
+        if self.info.is_main:
+            self.run.make()
+            self.log = EventLog(self.run.events)
         self._setup_model()
         if self.cfg.resume and self.run.latest.exists():
             self._resume()
@@ -200,6 +227,24 @@ class Trainer:
             self._write_config()
         return self
 
+    def _lock_run_folder(self) -> None:
+        """Rank 0 takes ``RUN/.lock``; every rank raises :class:`RunFolderLocked` when it is held elsewhere."""
+        if self._lock_checked:
+            return
+        refused: RunFolderLocked | None = None
+        if self.info.is_main:
+            try:
+                self.lock.acquire()
+            except RunFolderLocked as e:
+                refused = e
+        self._lock_checked = True
+        if any_flag(refused is not None, self.info):  # the other ranks stop too, not at a later collective
+            raise refused or RunFolderLocked(f"run folder {self.run.root} is in use by another process (see rank 0's error)")
+
+    def release(self) -> None:
+        """Release the run folder's lock (after the last write); :func:`train` calls it."""
+        self.lock.release()
+
     def _check_run_folder(self) -> None:
         if self.run.latest.exists() and not self.cfg.resume:
             raise ConfigError(
@@ -207,7 +252,7 @@ class Trainer:
             )
 
     def _setup_data(self) -> None:
-        """Dataset, train/val windows, statistics and batch order (checked before the run folder is created)."""
+        """Dataset, train/val windows, statistics and batch order (reads the dataset only; checked before the run folder is created)."""
         from fgo_studio.data.schema import DP3_TASK, NO_SIM_STATE
         from fgo_studio.data.store import ReplayStore
         from fgo_studio.data.windows import WindowDataset, compute_stats, dataset_splits
@@ -231,9 +276,6 @@ class Trainer:
         self.obs_shapes = {k: tuple(store.key_info(k)[0]) for k in self.keys}
         self.action_dim = int(store.key_info("action")[0][0])
         self.order = BatchOrder(len(self.ds), cfg.batch_size, cfg.seed, self.info.world_size, self.info.rank)
-        if self.info.is_main:
-            self.run.make()
-            self.log = EventLog(self.run.events)
 
     def _setup_model(self) -> None:
         """Policy (seeded), EMA, AdamW, cosine LR schedule with warm-up, and the noise generator."""
@@ -475,7 +517,11 @@ def train(cfg: TrainConfig, cancel: CancelToken | None = None, stop_at: int | No
     threads.apply()  # a fair share of the cores when --threads is not given (fgo_studio.cpu)
     keep_freed_memory()  # point-cloud steps free and re-allocate tensors of tens of MB
     info: DistInfo = setup(cfg.device)
-    result = Trainer(cfg, info, cancel=cancel, progress=progress, threads=threads).setup().fit(stop_at)
+    trainer = Trainer(cfg, info, cancel=cancel, progress=progress, threads=threads)
+    try:
+        result = trainer.setup().fit(stop_at)
+    finally:
+        trainer.release()  # also on an error: the run folder is free again
     teardown(info)
     threads.release()
     return result

@@ -169,18 +169,23 @@ def main(argv: list[str] | None = None) -> int:
     token = CancelToken().install((signal.SIGTERM, signal.SIGINT))
     status_path = run.root / "status.json"
     write_json_atomic(status_path, {"state": "running", "pid": os.getpid(), "started": time.time()})
+    from trainers.run_folder import RunFolderLocked
+
     log = EventLog(run.events)
+    locked = False
     try:
         state = run_job(run.root, token)
         error = None
     except JobCancelled:
         state, error = "cancelled", None
+    except RunFolderLocked as e:  # another process writes this run: its events.jsonl is not ours to append to
+        state, error, locked = "failed", f"{type(e).__name__}: {e}", True
     except BaseException as e:  # noqa: BLE001 - every failure must end up in status.json
         traceback.print_exc()
         state, error = "failed", f"{type(e).__name__}: {e}"
     try:  # a train job logs its own final status (with its step); others get it here (step -1)
         kind = read_json(run.root / "spec.json", "job spec").get("kind")
-        if kind != "train" or state == "failed":
+        if (kind != "train" or state == "failed") and not locked:
             log.write("status", -1, state=state, error=error)
     except Exception:  # noqa: BLE001
         pass
