@@ -121,7 +121,7 @@ def record_tab_page(tmp_path, viewport: tuple[int, int] = (640, 480), connect_ti
     by itself while a test types: on a loaded 2-core machine the page answers so slowly that
     Lift's own limit (600 steps, 30 s) was reached before "Save episode", which then saved a
     second episode (this failed both tests of ``test_record_studio.py`` in CI)."""
-    from viewers.app import StudioApp
+    from viewers.studio.app import StudioApp
     from viewers.panels.record import RecordPanel
     from viewers.panels.simulation import SimulationPanel
 

@@ -17,8 +17,8 @@ def train_tiny_pair(root: Path, dataset: str | None = None, steps: int = 3) -> t
     Returns ``(dataset, dp3_checkpoint, fgo_checkpoint)``.
     """
     from trainers.synthetic import make_synthetic_store
-    from trainers.train import train
-    from trainers.train_config import TrainConfig
+    from trainers.train.loop import train
+    from trainers.train.config import TrainConfig
 
     ds = dataset or make_synthetic_store(root / "ds.zarr", n_episodes=3, T=24, seed=0)
     out = []

@@ -17,7 +17,7 @@ import torch
 from fgo_studio.checkpoint import INTEGRITY_SCHEME, content_sha256, load_checkpoint, read_checkpoint, save_checkpoint
 from fgo_studio.ema import PolicyEMA
 from fgo_studio.errors import CheckpointError
-from trainers.train import _link_or_copy
+from trainers.train.loop import _link_or_copy
 
 from _policy_helpers import tiny_obs, tiny_policy
 

@@ -18,7 +18,7 @@ from fgo_studio.data.store import ReplayStore
 from fgo_studio.data.windows import WindowDataset
 from fgo_studio.errors import ConfigError
 from fgo_studio.policies import make_policy
-from trainers.chunk_spectrum import band_share, chunk_energy, sampled_chunks
+from trainers.experiments.spectrum import band_share, chunk_energy, sampled_chunks
 from trainers.synthetic import make_synthetic_store
 
 OBS = {"agent_pos": (16,), "object_state": (10,)}

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from fgo_studio.frequency import dct, haar_components, haar_decompose, high_pass
-from viewers.chunk_views import (chunk_metrics, dct_energy, energy_above, haar_band_names, haar_energy, haar_levels,
+from viewers.inspect.chunk_views import (chunk_metrics, dct_energy, energy_above, haar_band_names, haar_energy, haar_levels,
                                  haar_signal_components)
-from viewers.inspect_plots import bar_outline
+from viewers.inspect.plots import bar_outline
 
 
 def test_energy_above_is_the_distance_to_the_sub_frequency_manifold():

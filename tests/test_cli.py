@@ -101,7 +101,7 @@ def test_bench_default_methods_are_read_from_the_registry_at_parse_time(example_
 
     from fgo_studio.bench.sampling import BenchSamplingConfig
     from trainers.bench import BenchTrainArgs
-    from viewers.bench import BenchViewerArgs
+    from viewers.bench.viewer import BenchViewerArgs
 
     for cls in (BenchSamplingConfig, BenchTrainArgs, BenchViewerArgs):
         assert tyro.cli(cls, args=[]).methods == ("dp3", "fgo", example_method)
@@ -109,7 +109,7 @@ def test_bench_default_methods_are_read_from_the_registry_at_parse_time(example_
 
 
 def test_bench_viewer_trace_times_of_any_registered_method(example_method):
-    from viewers.bench import trace_times
+    from viewers.bench.viewer import trace_times
 
     t = trace_times("cpu-small", 1, [example_method, "fgo"])
     assert list(t["seconds"]) == ["dp3", example_method, "fgo"]  # the baseline first, added

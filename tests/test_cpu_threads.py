@@ -10,7 +10,7 @@ import torch
 
 from fgo_studio.cpu import (ThreadBudget, cpu_count, fair_share, keep_freed_memory, other_claims, pick_threads,
                             write_claim)
-from trainers.jobs import JobManager
+from trainers.jobs.manager import JobManager
 from trainers.run_folder import read_events
 from trainers.synthetic import make_synthetic_store
 

@@ -162,8 +162,8 @@ def test_dp3_rgb_round_trip(dp3_zarr, tmp_path):
 
 @pytest.mark.parametrize("policy", ["dp3", "fgo"])
 def test_dp3_zarr_trains(dp3_zarr, tmp_path, policy):
-    from trainers.train import train
-    from trainers.train_config import TrainConfig
+    from trainers.train.loop import train
+    from trainers.train.config import TrainConfig
 
     path, _ = dp3_zarr
     obs = {"obs": "pointcloud"} if policy == "fgo" else {}  # dp3: the default 'auto' picks the clouds
@@ -178,8 +178,8 @@ def test_dp3_zarr_trains(dp3_zarr, tmp_path, policy):
 
 
 def test_dp3_zarr_evaluation_needs_a_simulator(dp3_zarr, tmp_path):
-    from trainers.train import train
-    from trainers.train_config import TrainConfig
+    from trainers.train.loop import train
+    from trainers.train.config import TrainConfig
 
     path, _ = dp3_zarr
     cfg = TrainConfig(dataset=str(path), out=str(tmp_path / "e"), steps=4, batch_size=4, down_dims=(16, 32), eval_every=2,

@@ -13,7 +13,7 @@ from _dp3_helpers import dp3_episode, write_dp3_zarr
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    from viewers.app import StudioApp
+    from viewers.studio.app import StudioApp
 
     studio = StudioApp(task="lift", host="127.0.0.1", port=0, verbose=False, workspace=tmp_path_factory.mktemp("workspace"))
     yield studio

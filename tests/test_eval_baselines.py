@@ -8,7 +8,7 @@ import torch
 
 from fgo_studio.errors import ConfigError
 from fgo_studio.frequency import dct
-from trainers.baselines import ChunkController, LowPassPolicy, TemporalEnsemble, make_controller
+from trainers.evaluate.baselines import ChunkController, LowPassPolicy, TemporalEnsemble, make_controller
 
 N, To, Ta, Da = 16, 2, 8, 3
 
@@ -103,7 +103,7 @@ def test_sampling_ablations_change_the_fgo_schedule_and_refuse_dp3():
 
     from fgo_studio.errors import ConfigError
     from tests._policy_helpers import tiny_obs, tiny_policy
-    from trainers.evaluate import EvalConfig, apply_sampling_overrides
+    from trainers.evaluate.runner import EvalConfig, apply_sampling_overrides
 
     def trace_of(over):
         pol = tiny_policy("fgo")

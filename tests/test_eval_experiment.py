@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from trainers.experiment import SmoothnessArgs, run_seeds, run_smoothness
+from trainers.experiments.smoothness import SmoothnessArgs, run_seeds, run_smoothness
 
 
 @pytest.mark.slow
@@ -67,7 +67,7 @@ def test_smoothness_experiment_smoke(tmp_path):
 def test_curve_evaluates_the_periodic_checkpoints_on_the_same_seeds(tmp_path):
     from PIL import Image
 
-    from trainers.experiment import curve_steps
+    from trainers.experiments.smoothness import curve_steps
 
     assert curve_steps(6000) == [1500, 3000, 4500, 6000] and curve_steps(2) == [1, 2] and curve_steps(5) == [1, 2, 3, 4, 5]
     args = SmoothnessArgs(out=str(tmp_path / "exp"), demos=2, train_steps=2, episodes=2, max_steps=12, batch_size=4,

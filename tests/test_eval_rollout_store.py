@@ -5,7 +5,7 @@ import pytest
 
 from fgo_studio.errors import ConfigError
 from tests.test_eval_rollouts import make_ckpt, strip_latency
-from trainers.evaluate import ROLLOUT_KEYS, EvalConfig, load_rollout, run_eval
+from trainers.evaluate.runner import ROLLOUT_KEYS, EvalConfig, load_rollout, run_eval
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ from fgo_studio.checkpoint import save_checkpoint
 from fgo_studio.cli import main as cli_main
 from fgo_studio.config import make_policy_config
 from fgo_studio.policies import make_policy
-from trainers.evaluate import EvalConfig, run_eval
+from trainers.evaluate.runner import EvalConfig, run_eval
 from trainers.run_folder import read_events
 
 SHAPES = {"agent_pos": (16,), "object_state": (10,)}

@@ -11,7 +11,7 @@ from fgo_studio.checkpoint import save_checkpoint
 from fgo_studio.cli import main as cli_main
 from fgo_studio.config import make_policy_config
 from fgo_studio.policies import make_policy
-from trainers.jobs import JobManager
+from trainers.jobs.manager import JobManager
 
 SLEEPER = "import signal, sys, time\nsignal.signal(signal.SIGTERM, lambda *a: sys.exit(0))\ntime.sleep(60)"
 

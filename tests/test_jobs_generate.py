@@ -3,7 +3,7 @@
 import sys
 
 from fgo_studio.data.store import ReplayStore
-from trainers.jobs import JobManager
+from trainers.jobs.manager import JobManager
 from trainers.run_folder import read_events
 
 

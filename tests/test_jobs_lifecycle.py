@@ -8,7 +8,7 @@ import time
 import pytest
 
 from fgo_studio.errors import ConfigError
-from trainers.jobs import JobError, JobManager
+from trainers.jobs.manager import JobError, JobManager
 from trainers.run_folder import read_events
 
 # A job that writes one "train" event every 50 ms; on SIGTERM it finishes its step, writes a

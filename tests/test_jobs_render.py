@@ -2,7 +2,7 @@
 
 from fgo_studio.data.generate import generate_dataset
 from fgo_studio.data.store import ReplayStore
-from trainers.jobs import JobManager
+from trainers.jobs.manager import JobManager
 
 
 def test_render_job_fills_observation_keys(tmp_path):

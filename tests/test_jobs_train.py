@@ -3,7 +3,7 @@
 import time
 
 from fgo_studio.checkpoint import load_checkpoint
-from trainers.jobs import JobManager
+from trainers.jobs.manager import JobManager
 from trainers.run_folder import read_events
 from trainers.synthetic import make_synthetic_store
 

@@ -49,19 +49,19 @@ def test_an_upward_import_fails_naming_the_file_and_line(tmp_path):
 
 
             def helper():
-                from viewers.app import App  # function level counts too
+                from viewers.studio.app import App  # function level counts too
                 return App
             """,
-        "recorders/session.py": "import importlib\nm = importlib.import_module('trainers.jobs')\n",
-        "trainers/worker.py": "from recorders import session\n",
-        "viewers/app.py": "from trainers import jobs\n",  # allowed
+        "recorders/session.py": "import importlib\nm = importlib.import_module('trainers.jobs.manager')\n",
+        "trainers/jobs/worker.py": "from recorders import session\n",
+        "viewers/studio/app.py": "from trainers.jobs.manager import manager as jobs\n",  # allowed
     })
     r = _run(str(tmp_path))
     assert r.returncode == 1, r.stdout + r.stderr
     lines = r.stdout.splitlines()
-    assert any(line.startswith("fgo_studio/data/store.py:5: fgo_studio may not import viewers.app") for line in lines), lines
-    assert any(line.startswith("recorders/session.py:2: recorders may not import trainers.jobs") for line in lines), lines
-    assert any(line.startswith("trainers/worker.py:1: trainers may not import recorders") for line in lines), lines
+    assert any(line.startswith("fgo_studio/data/store.py:5: fgo_studio may not import viewers.studio.app") for line in lines), lines
+    assert any(line.startswith("recorders/session.py:2: recorders may not import trainers.jobs.manager") for line in lines), lines
+    assert any(line.startswith("trainers/jobs/worker.py:1: trainers may not import recorders") for line in lines), lines
     assert not any(line.startswith("viewers/") for line in lines), lines
     assert len(lines) == 3, lines
 

@@ -7,7 +7,7 @@ import numpy as np
 
 
 def test_live_clouds_follow_the_state_and_never_slow_the_recording(tmp_path):
-    from viewers.app import StudioApp
+    from viewers.studio.app import StudioApp
     from viewers.panels.record import RecordPanel
     from viewers.panels.simulation import SimulationPanel
 

@@ -28,7 +28,7 @@ def example():
 
 
 def test_registry_is_torch_free_and_lists_the_builtin_methods():
-    code = ("import sys; from fgo_studio import registry; import trainers.train_config; "
+    code = ("import sys; from fgo_studio import registry; import trainers.train.config; "
             "print(registry.method_names(), 'torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "('dp3', 'fgo') False"
@@ -52,7 +52,7 @@ def test_example_method_trains_through_the_cli_and_its_checkpoint_loads(example,
 
     from fgo_studio.checkpoint import load_checkpoint
     from fgo_studio.cli import main
-    from trainers.evaluate import apply_sampling_overrides
+    from trainers.evaluate.runner import apply_sampling_overrides
     from trainers.synthetic import make_synthetic_store
 
     cfg = make_policy_config(example, SHAPES, 10)
@@ -94,7 +94,7 @@ def test_example_method_is_a_choice_of_train_help(example, capsys):
 
 
 def test_example_method_is_in_the_train_form(example, tmp_path):
-    from viewers.app import StudioApp
+    from viewers.studio.app import StudioApp
     from viewers.panels.train import TrainPanel
 
     app = StudioApp(host="127.0.0.1", port=0, verbose=False, workspace=tmp_path / "ws", panels=[TrainPanel])
@@ -119,7 +119,7 @@ def test_tasks_come_from_one_table():
 def test_example_method_is_an_experiment_method_and_smoothers_wrap_any_method(example):
     import tyro
 
-    from trainers.experiment import SmoothnessArgs, _method_evals, train_runs
+    from trainers.experiments.smoothness import SmoothnessArgs, _method_evals, train_runs
 
     args = tyro.cli(SmoothnessArgs, args=["--methods", "dp3", example, "fgo", "--smoothed", example, "--lowpass", "4",
                                           "--ablations", "cosine", "no_kfc"])

@@ -22,8 +22,8 @@ def _rrd_files(folder):
 
 
 def test_log_trace_reads_back_equal_to_the_in_memory_trace(ckpts, tmp_path, capsys):
-    from viewers.inspection import action_dim_names
-    from viewers.log_commands import LogTraceArgs, trace_pair_from_args
+    from viewers.inspect.traces import action_dim_names
+    from viewers.rerun.commands import LogTraceArgs, trace_pair_from_args
 
     ds, dp3, fgo = ckpts
     out = tmp_path / "trace.rrd"
@@ -92,7 +92,7 @@ def test_log_trace_bad_input_is_one_line_exit_2_and_no_file(ckpts, tmp_path, cap
     import dataclasses
 
     from fgo_studio.checkpoint import load_checkpoint, save_checkpoint
-    from viewers.inspection import make_untrained
+    from viewers.inspect.traces import make_untrained
 
     ds, dp3, fgo = ckpts
     out = tmp_path / "bad.rrd"
@@ -119,7 +119,7 @@ def test_log_trace_bad_input_is_one_line_exit_2_and_no_file(ckpts, tmp_path, cap
 def test_atomic_rrd_keeps_the_old_file_when_logging_fails(tmp_path):
     import rerun as rr
 
-    from viewers.rerun_log import atomic_rrd
+    from viewers.rerun.log import atomic_rrd
 
     path = tmp_path / "x.rrd"
     with atomic_rrd(path) as rec:

@@ -2,7 +2,7 @@
 
 The synthetic results folders are written by the experiment's own writers (``run_smoothness`` and
 ``run_seeds``) with the dataset generation, the trainings, the rollouts and the figures replaced
-by stubs; the evaluation aggregates come from ``trainers.evaluate.aggregate``.
+by stubs; the evaluation aggregates come from ``trainers.evaluate.runner.aggregate``.
 """
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ from pathlib import Path
 
 import pytest
 
-import trainers.experiment as experiment
-from trainers.evaluate import aggregate
-from trainers.experiment import SmoothnessArgs, run_seeds, run_smoothness
-from trainers.results_report import GENERATED, main
+import trainers.experiments.smoothness as experiment
+from trainers.evaluate.runner import aggregate
+from trainers.experiments.smoothness import SmoothnessArgs, run_seeds, run_smoothness
+from trainers.experiments.results import GENERATED, main
 
 REPO = Path(__file__).resolve().parents[1]
 PROG = "fgo-studio results"
@@ -30,7 +30,7 @@ JERK = {"dp3": 90.0, "dp3_lowpass4": 40.0, "dp3_ensemble": 70.0, "fgo": 60.0}
 def stub_experiment(monkeypatch):
     """Replace generation, training, evaluation rollouts and plotting; everything else is the experiment's."""
     import fgo_studio.data.generate as generate
-    import trainers.experiment_plots as plots
+    import trainers.experiments.plots as plots
 
     monkeypatch.setattr(generate, "generate_dataset", lambda task, n, **kw: {"episodes": n, "task": task})
     for name in ("plot_tradeoff", "plot_val_loss", "plot_success_vs_step"):

@@ -95,7 +95,7 @@ def test_eval_renders_clouds_as_the_runs_dataset_did(moving_lift, tmp_path):
     from fgo_studio.config import make_policy_config
     from fgo_studio.data.store import ReplayStore
     from fgo_studio.policies import make_policy
-    from trainers.evaluate import EvalConfig, run_eval
+    from trainers.evaluate.runner import EvalConfig, run_eval
 
     shapes = {"agent_pos": (16,), **{k: (32, 3) for k in CLOUDS}}
     cfg = make_policy_config("dp3", shapes, 10, preset="cpu-small", n_action_steps=8)

@@ -62,7 +62,7 @@ def test_torchrun_two_gloo_processes(tmp_path):
 def test_ddp_train_job_cancels_cleanly(tmp_path):
     import time
 
-    from trainers.jobs import JobManager
+    from trainers.jobs.manager import JobManager
 
     ds = make_synthetic_store(tmp_path / "ds.zarr", n_episodes=4, T=24, seed=0)
     jm = JobManager(tmp_path / "runs")

@@ -3,8 +3,8 @@
 import pytest
 
 from fgo_studio.errors import ConfigError
-from trainers.train import build_policy_config
-from trainers.train_config import TrainConfig
+from trainers.train.loop import build_policy_config
+from trainers.train.config import TrainConfig
 
 SHAPES = {"agent_pos": (16,)}
 

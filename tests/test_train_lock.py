@@ -17,11 +17,11 @@ from pathlib import Path
 import pytest
 
 from fgo_studio.errors import ConfigError, FGOStudioError
-from trainers.jobs import JobManager
+from trainers.jobs.manager import JobManager
 from trainers.run_folder import RunFolderLocked, RunLock, lock_holder, read_events, read_holder
 from trainers.synthetic import make_synthetic_store
-from trainers.train import train
-from trainers.train_config import TrainConfig
+from trainers.train.loop import train
+from trainers.train.config import TrainConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "PYTHONUNBUFFERED": "1"}

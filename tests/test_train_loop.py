@@ -10,8 +10,8 @@ from fgo_studio.errors import ConfigError, DatasetError, FGOStudioError
 from trainers.cancel import CancelToken
 from trainers.run_folder import EventReader, read_events
 from trainers.synthetic import make_synthetic_store
-from trainers.train import train
-from trainers.train_config import TrainConfig
+from trainers.train.loop import train
+from trainers.train.config import TrainConfig
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ pytestmark = needs_chromium
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    from viewers.app import StudioApp
+    from viewers.studio.app import StudioApp
     from viewers.panels import EvaluatePanel, SimulationPanel
 
     ws = tmp_path_factory.mktemp("ws")

@@ -27,7 +27,7 @@ def workspace(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def app(workspace):
-    from viewers.app import StudioApp
+    from viewers.studio.app import StudioApp
 
     studio = StudioApp(task="lift", host="127.0.0.1", port=0, verbose=False, workspace=workspace[0])
     yield studio
@@ -137,7 +137,7 @@ def test_untrained_weights_dataset_frame_cache_and_errors(app, workspace):
 def test_a_third_checkpoint_is_traced_beside_the_default_two(app, workspace):
     """Issue 21: Add checkpoint appends an entry (named after the checkpoint's method) that is traced
     from the same x_T, drawn in the scene and listed in every per-entry view."""
-    from viewers.inspection import CHUNKS
+    from viewers.inspect.traces import CHUNKS
 
     _, ds, dp3, fgo = workspace
     ins = app.panel("Inspect")
@@ -241,7 +241,7 @@ def test_playback_keeps_its_rate_while_traces_compute(app):
 
 def test_entry_names_labels_and_colours():
     from fgo_studio.registry import method_color
-    from viewers.inspect_plots import entry_colors, entry_label, unique_entry_name
+    from viewers.inspect.plots import entry_colors, entry_label, unique_entry_name
 
     assert unique_entry_name("fgo", ["dp3", "fgo"]) == "fgo_2"
     assert unique_entry_name("fgo", ["dp3", "fgo", "fgo_2"]) == "fgo_3"

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from tests._browser import chromium_page, needs_chromium, press, wait_until
-from viewers.replay_extras import PER_CHUNK, WHOLE, lowpass_preview, path_jerk_rms
+from viewers.panels.replay_extras import PER_CHUNK, WHOLE, lowpass_preview, path_jerk_rms
 
 
 def test_lowpass_preview_whole_and_per_chunk():
@@ -40,7 +40,7 @@ def dataset(tmp_path_factory):
 @needs_chromium
 def test_replay_clouds_trail_cursor_and_lowpass_in_the_browser(dataset):
     from fgo_studio.data.store import ReplayStore
-    from viewers.app import StudioApp
+    from viewers.studio.app import StudioApp
     from viewers.panels import ReplayPanel, SimulationPanel
 
     with ReplayStore.open(dataset, mode="r") as store:

@@ -39,7 +39,7 @@ def geom_id(model, name: str) -> int:
 
 
 def test_cube_gets_its_wood_colour_and_the_sim_model_is_untouched(env):
-    from viewers.scene_colors import flat_texture_colors, scene_model
+    from viewers.studio.scene_colors import flat_texture_colors, scene_model
 
     model = env.raw.sim.model._model
     cube, table = geom_id(model, CUBE_GEOM), geom_id(model, TABLE_GEOM)
@@ -78,7 +78,7 @@ def test_cube_is_visible_on_the_table_in_the_browser(env):
     from mjviser import ViserMujocoScene
     from PIL import Image
 
-    from viewers.scene_colors import recolor_scene
+    from viewers.studio.scene_colors import recolor_scene
 
     if not os.path.exists(CHROMIUM):
         pytest.skip("Debian chromium is not installed (scripts/setup.sh)")

@@ -29,7 +29,7 @@ pytestmark = needs_chromium
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    from viewers.app import StudioApp
+    from viewers.studio.app import StudioApp
 
     studio = StudioApp(task="lift", host="127.0.0.1", port=0, verbose=False, workspace=tmp_path_factory.mktemp("workspace"))
     yield studio
@@ -62,7 +62,7 @@ def test_scene_has_visual_meshes_only(app):
 
 
 def test_worker_survives_a_failing_job_and_keeps_order(app):
-    from viewers.worker import Worker
+    from viewers.studio.workers import Worker
 
     errors = []
     w = Worker(rate_hz=100.0, on_error=lambda label, e: errors.append((label, str(e))))
@@ -274,7 +274,7 @@ def test_bad_datasets_show_an_error_and_the_server_keeps_serving(app, page, tmp_
 
 # --- the command -----------------------------------------------------------------------------------
 def test_studio_command_rejects_an_unknown_task(capsys):
-    from viewers.studio import main
+    from viewers.studio.command import main
 
     with pytest.raises(SystemExit) as exc:
         main(["--task", "nope"], prog="fgo-studio studio")

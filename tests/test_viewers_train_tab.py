@@ -20,7 +20,7 @@ pytestmark = needs_chromium
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    from viewers.app import StudioApp
+    from viewers.studio.app import StudioApp
 
     studio = StudioApp(task="lift", host="127.0.0.1", port=0, verbose=False, workspace=tmp_path_factory.mktemp("ws"))
     yield studio
@@ -42,7 +42,7 @@ def page(app):
 
 
 def test_a_job_from_the_cli_shows_up(app, page):
-    from trainers.jobs import JobManager
+    from trainers.jobs.manager import JobManager
 
     cli = JobManager(app.ctx.runs_dir)  # another manager on the same folder, as the CLI makes one
     cli.submit("command", {"argv": [sys.executable, "-c", "pass"]}, name="from-the-cli")

@@ -16,7 +16,7 @@ import threading
 import time
 import urllib.request
 
-from trainers.jobs import JobManager
+from trainers.jobs.manager import JobManager
 
 
 def read_lines(proc: subprocess.Popen) -> "queue.Queue[str]":
@@ -83,7 +83,7 @@ def test_studio_command_terminal_log_and_jobs(tmp_path):
     assert not any("robosuite" in line or "Traceback" in line or "╭" in line for line in seen)
     assert (ws / "data").is_dir() and (ws / "runs" / "from-cli" / "job.json").exists()
     log = (ws / "studio.log").read_text()
-    assert "No private macro file found" in log and "DEBUG viewers.studio.robosuite" in log
+    assert "No private macro file found" in log and "DEBUG viewers.studio.command.robosuite" in log
 
 
 def test_ctrl_c_while_the_scene_is_being_built_stops_the_studio(tmp_path):
@@ -110,7 +110,7 @@ def test_exit_watchdog_ends_a_hung_shutdown_with_its_stacks_in_the_log(tmp_path)
     """A shutdown that hangs (here: a non-daemon thread that never ends) still exits, with 0, and
     the log says where every thread was."""
     log = tmp_path / "studio.log"
-    code = ("import threading, time\nfrom pathlib import Path\nfrom viewers.studio import exit_watchdog\n"
+    code = ("import threading, time\nfrom pathlib import Path\nfrom viewers.studio.command import exit_watchdog\n"
             "def stuck_in_close():\n    time.sleep(120)\n"
             "threading.Thread(target=stuck_in_close, name='stuck').start()\n"
             f"exit_watchdog('fgo-studio studio', Path({str(log)!r}), 1.0)\n")

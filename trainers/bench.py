@@ -11,7 +11,7 @@ Lift of ``registry.DEFAULT_METHOD`` (or the last method listed when it is not).
 
 ``--obs pointcloud`` times DP3's published observation (two 512-point clouds, 16-D
 proprioception, two observation steps), where the PointNet encoder dominates the step.
-A step is what ``trainers.train`` runs: loss, backward, AdamW (fused) and the EMA update
+A step is what ``trainers.train.loop`` runs: loss, backward, AdamW (fused) and the EMA update
 (multi-tensor). ``--reference`` adds DP3 and FGO rows that run the step as published in the same
 rounds: the PointNet's published forward (``fgo_studio.networks.dp3_encoder.reference_forward``),
 torch's default (per-parameter) AdamW and diffusers' per-parameter EMA loop, with the same weights
@@ -30,7 +30,7 @@ import tyro
 
 from fgo_studio.bench.sampling import bench_methods
 from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD, get_method, method_label, method_names
-from trainers.train_config import registered_methods
+from trainers.train.config import registered_methods
 
 
 @dataclass(frozen=True)
@@ -93,12 +93,12 @@ def main(argv: list[str], prog: str) -> int:
 
     from fgo_studio.config import make_policy_config
     from fgo_studio.policies import make_policy
-    from trainers.distributed import resolve_device
+    from trainers.train.distributed import resolve_device
 
     from fgo_studio.cpu import keep_freed_memory
     from fgo_studio.ema import PolicyEMA
     from fgo_studio.networks import dp3_encoder
-    from trainers.train import make_ema, make_optimizer
+    from trainers.train.loop import make_ema, make_optimizer
 
     dev = resolve_device(args.device)
     if args.threads:
@@ -121,7 +121,7 @@ def main(argv: list[str], prog: str) -> int:
         if name.endswith("-ref"):  # the step as published: torch's default AdamW, per-parameter EMA loop
             opt = torch.optim.AdamW(pol.parameters(), lr=1e-4, betas=(0.95, 0.999), weight_decay=1e-6)
             ema = PolicyEMA(pol, pol.cfg.ema, foreach=False)
-        else:  # the step as trainers.train runs it
+        else:  # the step as trainers.train.loop runs it
             opt = make_optimizer(pol.parameters(), 1e-4, (0.95, 0.999), 1e-6)
             ema = make_ema(pol, pol.cfg.ema)
         setups[name] = (pol, opt, ema, torch.Generator(device=dev).manual_seed(0))
@@ -172,7 +172,7 @@ def main(argv: list[str], prog: str) -> int:
     eps_per_min = None
     if args.eval_episodes > 0:
         from fgo_studio.sim import make_env
-        from trainers.evaluate import evaluate_policy
+        from trainers.evaluate.runner import evaluate_policy
 
         pol = setups[eval_method][0].eval()
         env = make_env("lift", obs_mode=args.obs, seed=0)

@@ -11,14 +11,14 @@ import sys
 from dataclasses import dataclass
 import tyro
 
-from trainers.train_config import TrainConfig
+from trainers.train.config import TrainConfig
 
 
 def train_main(argv: list[str], prog: str) -> int:
     """Train a policy of any registered method; under ``torchrun`` it trains with DistributedDataParallel."""
     cfg = tyro.cli(TrainConfig, args=argv, prog=prog, description="Train a policy of any registered method (fgo_studio.registry) into a run folder.")
     from trainers.cancel import CancelToken
-    from trainers.train import train
+    from trainers.train.loop import train
 
     token = CancelToken().install()  # SIGTERM: finish the step, checkpoint, exit 0
     res = train(cfg, cancel=token)
@@ -31,7 +31,7 @@ def train_main(argv: list[str], prog: str) -> int:
 
 def eval_main(argv: list[str], prog: str) -> int:
     """``fgo-studio eval CKPT [CKPT ...]``: success, ATV, JerkRMS and latency per checkpoint."""
-    from trainers.evaluate import EvalConfig, print_results_table, run_eval
+    from trainers.evaluate.runner import EvalConfig, print_results_table, run_eval
 
     cfg = tyro.cli(EvalConfig, args=argv, prog=prog)
     from fgo_studio.cpu import ThreadBudget
@@ -56,7 +56,7 @@ def jobs_list_main(argv: list[str], prog: str) -> int:
     args = tyro.cli(JobsListArgs, args=argv, prog=prog)
     import time
 
-    from trainers.jobs import JobManager
+    from trainers.jobs.manager import JobManager
 
     jm = JobManager(args.root)
     jobs = jm.list()
@@ -86,7 +86,7 @@ class JobsCancelArgs:
 
 def jobs_cancel_main(argv: list[str], prog: str) -> int:
     args = tyro.cli(JobsCancelArgs, args=argv, prog=prog)
-    from trainers.jobs import JobManager
+    from trainers.jobs.manager import JobManager
 
     jm = JobManager(args.root)
     rec = jm.cancel(args.job_id)

@@ -5,7 +5,7 @@ Layout::
     RUN/
       .lock                held (flock) by the one process writing the run; names it
       config.json          what the run was started with
-      job.json             background-job record (trainers.jobs), if run as a job
+      job.json             background-job record (trainers.jobs.manager), if run as a job
       checkpoints/         step_XXXXXXX.pt, latest.pt, best.pt (atomic writes)
       events.jsonl         one JSON object per line: {"event", "step", "time", ...}
       eval/                evaluation results

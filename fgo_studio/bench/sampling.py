@@ -276,7 +276,7 @@ def run(cfg: BenchSamplingConfig) -> dict:
         ops_ms = statistics.median(op_times) * 1e3
         freq_ops[m] = {"ms": round(ops_ms, 4), "share": round(ops_ms / sampling_ms[m], 5)}
 
-    # One training step (loss + backward + AdamW step, as trainers.train makes it) of each method,
+    # One training step (loss + backward + AdamW step, as trainers.train.loop makes it) of each method,
     # interleaved and the order reversed every other repetition.
     tb = cfg.train_batch
     batch = {"obs": {k: torch.rand((tb, 2, *s), device=dev) * 2 - 1 for k, s in shapes.items()},

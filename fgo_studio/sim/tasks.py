@@ -161,7 +161,7 @@ def register_task(spec: TaskSpec, *, replace: bool = False) -> TaskSpec:
 
 def registered_tasks() -> Any:
     """``Literal[<every registered task>]`` for tyro (evaluated at each parse, like
-    :func:`trainers.train_config.registered_methods`)."""
+    :func:`trainers.train.config.registered_methods`)."""
     from typing import Literal
 
     return Literal[task_names()]

@@ -1,6 +1,6 @@
 """Studio panels: one file per tab, listed in :data:`PANELS` in tab order.
 
-A panel class takes a :class:`~viewers.context.StudioContext` and the tab group to add its tab
+A panel class takes a :class:`~viewers.studio.context.StudioContext` and the tab group to add its tab
 to (see :class:`~viewers.panels.base.Panel`). A new tab is one new file here plus one line in
 :data:`PANELS`; the app builds, starts and closes the panels by looping over the list.
 """

@@ -1,7 +1,7 @@
 """``Panel``: what every studio panel shares (its tab, status line, error display, and hand-off to
 the two workers).
 
-A panel gets a :class:`~viewers.context.StudioContext` and the tab group; it builds its widgets in
+A panel gets a :class:`~viewers.studio.context.StudioContext` and the tab group; it builds its widgets in
 :meth:`Panel.build` inside its own tab. Callbacks run on viser's threads and must return at once:
 simulator work goes to the sim worker (:meth:`Panel.submit`), anything slower (inference,
 traces, file I/O) to the compute worker (:meth:`Panel.compute`).
@@ -20,7 +20,7 @@ from viewers.widgets.status import StatusLine, md_escape
 if TYPE_CHECKING:
     import viser
 
-    from viewers.context import StudioContext
+    from viewers.studio.context import StudioContext
 
 __all__ = ["Panel", "PlayingPanel", "describe_error", "md_escape"]
 

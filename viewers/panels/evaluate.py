@@ -3,7 +3,7 @@
 - **New evaluation**: tick any checkpoints of the workspace (the list follows new trainings),
   set episodes, seed and an optional step cap, tick baselines (none, ``lowpass4``,
   ``lowpass8``, ``ensemble``). One ``eval`` job runs per baseline, every checkpoint on the same
-  seeds (``trainers.evaluate``); each job's folder keeps ``results.json`` and every episode
+  seeds (``trainers.evaluate.runner``); each job's folder keeps ``results.json`` and every episode
   under ``rollouts/``.
 - **Results**: one row per checkpoint and baseline of every finished evaluation: success rate,
   ATV, JerkRMS and latency as mean ± std with n, read from the job's ``results.json``; beside
@@ -96,7 +96,7 @@ class EvaluatePanel(PlayingPanel):
     Attributes:
         results: ``{eval job id: results dict}`` of the finished evaluations found.
         rows: the table rows shown.
-        rollout: the loaded rollout's arrays (``trainers.evaluate.ROLLOUT_KEYS``), or ``None``.
+        rollout: the loaded rollout's arrays (``trainers.evaluate.runner.ROLLOUT_KEYS``), or ``None``.
         frame: the rollout frame shown.
     """
 
@@ -183,11 +183,11 @@ class EvaluatePanel(PlayingPanel):
                          max_steps: int | None = None) -> list[Any]:
         """Validate with EvalConfig's own checks and submit one eval job per baseline."""
         from fgo_studio.errors import ConfigError
-        from trainers.evaluate import EvalConfig
+        from trainers.evaluate.runner import EvalConfig
 
         if not baselines:
             raise ConfigError(f"tick at least one baseline; available: {list(BASELINES)}")
-        from viewers.jobs_view import check_in_workspace
+        from viewers.studio.jobs_view import check_in_workspace
 
         for c in checkpoints:
             check_in_workspace(c, self.ctx.workspace, (self.ctx.options.get("dataset"),))
@@ -265,7 +265,7 @@ class EvaluatePanel(PlayingPanel):
 
     def load_rollout(self, label: str) -> None:
         """Read a stored episode (compute worker), then show its first frame (sim worker)."""
-        from trainers.evaluate import load_rollout
+        from trainers.evaluate.runner import load_rollout
 
         path, ep = self._rollouts[label]
         arrays = load_rollout(path)

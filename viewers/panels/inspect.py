@@ -13,7 +13,7 @@ four chunks as 3-D paths in the scene (executed part highlighted), per-dimension
 DCT energy bars with ``f_base`` and ``f_t`` shaded and the energy fraction above ``f_t``, Haar
 components, the band diagram with both branch outputs and their blend (entries whose method
 ``has_branches``), the schedules, and the numbers. Labels and colours come from
-:mod:`fgo_studio.registry`. "Save .rrd" writes the same traces with :mod:`viewers.rerun_log`.
+:mod:`fgo_studio.registry`. "Save .rrd" writes the same traces with :mod:`viewers.rerun.log`.
 
 The per-entry widgets (path toggles, plots, schedules) are rebuilt when the set of traced entries
 changes; the scene paths too.
@@ -63,8 +63,8 @@ def _css(rgb: tuple[int, int, int], alpha: float | None = None) -> str:
 def path_color(chunk: str, index: int = 1) -> tuple[int, int, int]:
     """Scene colour of a chunk's path for the entry at ``index``: the chunk's colour, darker for
     the reference (index 0), as is for the next entry, lighter for each further one."""
-    from viewers.inspect_plots import lighten
-    from viewers.rerun_log import COLORS
+    from viewers.inspect.plots import lighten
+    from viewers.rerun.log import COLORS
 
     c = np.asarray(COLORS[chunk], np.float64)
     if index == 0:
@@ -76,7 +76,7 @@ class InspectPanel(Panel):
     """Inputs, step slider with play/pause/first/last, view toggles, numbers, plots and Save .rrd.
 
     Attributes:
-        traces: the shown :class:`~viewers.inspection.TraceSet`, or ``None``.
+        traces: the shown :class:`~viewers.inspect.traces.TraceSet`, or ``None``.
         step: the shown reverse step (0 = first, noisiest).
         render_ms: recent step-change render times [ms] (slider change → scene and plots sent).
         computing: whether a trace computation is queued or running.
@@ -89,7 +89,7 @@ class InspectPanel(Panel):
     title = "Inspect"
 
     def build(self) -> None:
-        from viewers.inspection import CHUNK_LABELS, CHUNKS, action_dim_names
+        from viewers.inspect.traces import CHUNK_LABELS, CHUNKS, action_dim_names
 
         gui = self.server.gui
         self.traces = None
@@ -160,9 +160,9 @@ class InspectPanel(Panel):
         """(Re)build the toggles, plots and schedule plots for ``entries`` ``((name, method), ...)``
         of chunks of ``horizon`` steps; the old ones are removed (a toggle keeps its value for an
         entry that stays). Nothing is rebuilt when neither changed."""
-        from viewers import inspect_plots as ip
-        from viewers.chunk_views import haar_band_names
-        from viewers.inspection import CHUNK_LABELS, CHUNKS
+        from viewers.inspect import plots as ip
+        from viewers.inspect.chunk_views import haar_band_names
+        from viewers.inspect.traces import CHUNK_LABELS, CHUNKS
 
         entries = tuple(entries)
         if (entries, horizon) == self._widgets_for:
@@ -254,7 +254,7 @@ class InspectPanel(Panel):
     def _add_checkpoint(self, path: str | None) -> str:
         from fgo_studio.checkpoint import load_checkpoint
         from fgo_studio.errors import CheckpointError
-        from viewers.inspect_plots import entry_label, unique_entry_name
+        from viewers.inspect.plots import entry_label, unique_entry_name
 
         if not path:
             raise CheckpointError("choose a checkpoint under Extra checkpoint (or type its path) before Add checkpoint")
@@ -277,7 +277,7 @@ class InspectPanel(Panel):
         self.set_status("Extra checkpoints removed; press **Compute traces** to trace the default two.")
 
     def _show_extras(self) -> None:
-        from viewers.inspect_plots import entry_label
+        from viewers.inspect.plots import entry_label
 
         with self._extras_lock:
             extras = list(self.extras)
@@ -317,14 +317,14 @@ class InspectPanel(Panel):
 
     @staticmethod
     def specs(a: dict[str, Any]) -> list[tuple[str, str | None, str | None]]:
-        """The :func:`~viewers.inspection.load_policies` specs of inputs ``a``: the default entries
+        """The :func:`~viewers.inspect.traces.load_policies` specs of inputs ``a``: the default entries
         (their method checked), then the added checkpoints (their method read from the file)."""
         return [*((name, a.get(name) or None, method) for name, method in DEFAULT_ENTRIES),
                 *((name, path, None) for name, path in a.get(EXTRA) or ())]
 
     def _pair(self, a: dict[str, Any]):
         from fgo_studio.errors import DatasetError
-        from viewers import inspection as ins
+        from viewers.inspect import traces as ins
 
         specs = self.specs(a)
         key = (tuple(specs), a["source"], a["dataset"] if a["source"] == "dataset" else None)
@@ -348,7 +348,7 @@ class InspectPanel(Panel):
 
     def _observation(self, a: dict[str, Any], pair):
         from fgo_studio.errors import DatasetError
-        from viewers import inspection as ins
+        from viewers.inspect import traces as ins
 
         keys, to = list(pair.cfg.obs_shape_dict), pair.cfg.n_obs_steps
         if a["source"] == "dataset":
@@ -361,7 +361,7 @@ class InspectPanel(Panel):
 
     def compute_traces(self, a: dict[str, Any]):
         """Load, observe, trace (or take the cached traces) and show step 0 (compute worker)."""
-        from viewers.inspection import UNTRAINED, compute_traces
+        from viewers.inspect.traces import UNTRAINED, compute_traces
 
         t0 = time.perf_counter()
         self.set_status("Loading checkpoints…")
@@ -402,7 +402,7 @@ class InspectPanel(Panel):
         self.submit(put)
 
     def _install(self, tp) -> None:
-        from viewers.inspect_plots import trace_entries
+        from viewers.inspect.plots import trace_entries
 
         with self._render_lock:
             self.traces = tp
@@ -422,7 +422,7 @@ class InspectPanel(Panel):
     def save(self, path: str) -> Path:
         """Write the shown traces to ``path`` (.rrd) with the Rerun logger (compute worker)."""
         from fgo_studio.errors import FGOStudioError
-        from viewers.rerun_log import write_trace_rrd
+        from viewers.rerun.log import write_trace_rrd
 
         if self.traces is None:
             raise FGOStudioError("compute traces first; there is nothing to save yet")
@@ -466,7 +466,7 @@ class InspectPanel(Panel):
     def _ensure_nodes(self) -> None:
         """Scene paths for every traced entry, ``/inspect/<entry>/<chunk>/{path,nodes}``; rebuilt
         (the old ones removed) when the entries or the horizon change."""
-        from viewers.inspection import CHUNKS
+        from viewers.inspect.traces import CHUNKS
 
         tp = self.traces
         want = (tp.names, tp.reference.horizon)
@@ -499,9 +499,9 @@ class InspectPanel(Panel):
 
     def show_step(self, step: int) -> None:
         """Send step ``step`` of the traces to the scene and the plots (timed into :attr:`render_ms`)."""
-        from viewers import inspect_plots as ip
-        from viewers.inspection import CHUNKS
-        from viewers.rerun_log import COLORS
+        from viewers.inspect import plots as ip
+        from viewers.inspect.traces import CHUNKS
+        from viewers.rerun.log import COLORS
 
         t0 = time.perf_counter()
         with self._render_lock:
@@ -544,8 +544,8 @@ class InspectPanel(Panel):
         self.render_ms.append((time.perf_counter() - t0) * 1e3)
 
     def _step_text(self, tp, step: int) -> str:
-        from viewers.chunk_views import energy_above
-        from viewers.inspect_plots import md_label
+        from viewers.inspect.chunk_views import energy_above
+        from viewers.inspect.plots import md_label
 
         lines = [f"Step **{step}** / {tp.n_steps - 1}"]
         for t in tp.traces.values():

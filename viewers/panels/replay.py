@@ -58,7 +58,7 @@ class ReplayPanel(PlayingPanel):
         self.frame_slider = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0, disabled=True)
         self.play_button = gui.add_button("Play", disabled=True)
         self.add_status("No dataset open. Enter a path and press **Open**.")
-        from viewers.replay_extras import ReplayExtras
+        from viewers.panels.replay_extras import ReplayExtras
 
         self.extras = ReplayExtras(self)  # episode list, speed, clouds, trail, plots, low-pass preview
 

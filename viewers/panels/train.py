@@ -4,7 +4,7 @@
   dataset (point clouds and low-dim keys), then a cpu-small DP3 and a cpu-small FGO training
   job train on it (low-dim observations on a CPU). The chain is kept in the job names
   (``qs-<stamp>-data`` → ``qs-<stamp>-dp3``, ``qs-<stamp>-fgo``), so it continues after a restart.
-- **New training job**: the fields of :class:`~trainers.train_config.TrainConfig`, validated by
+- **New training job**: the fields of :class:`~trainers.train.config.TrainConfig`, validated by
   its own checks (the error names the field and the value).
 - **Jobs**: every job under ``workspace/runs`` (train, eval, render, generate; also those started
   from the CLI): state, progress bar, ETA, cancel and resume, and the loss and validation-loss
@@ -26,7 +26,7 @@ from typing import Any, Callable
 import numpy as np
 
 from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD, method_names
-from viewers.jobs_view import JobTrack, check_in_workspace, fmt_duration
+from viewers.studio.jobs_view import JobTrack, check_in_workspace, fmt_duration
 from viewers.panels.base import Panel
 from viewers.widgets.live_plot import LivePlot
 from viewers.widgets.path_picker import PathPicker
@@ -225,7 +225,7 @@ class TrainPanel(Panel):
     def start_training(self, config: dict[str, Any], nproc: int = 1, name: str | None = None):
         """Validate ``config`` with TrainConfig's own checks and submit a train job."""
         from fgo_studio.errors import ConfigError
-        from trainers.train_config import TrainConfig
+        from trainers.train.config import TrainConfig
 
         if not config.get("dataset"):
             raise ConfigError("choose a dataset (the list shows the workspace's data/ folder) or type its path")

@@ -5,7 +5,7 @@ for the policy's sampling noise, so several checkpoints are evaluated on the SAM
 fixed seed gives the same rollout.
 
 A rollout keeps a rolling history of ``To = n_obs_steps`` observation frames (the first frame
-is repeated until the history is full), asks the controller (``trainers.baselines``) for the
+is repeated until the history is full), asks the controller (``trainers.evaluate.baselines``) for the
 next actions (``Ta = n_action_steps`` per chunk for the plain policy and the low-pass baseline,
 one per step for temporal ensembling), executes them, and stops at the first success or after
 the task's episode length.
@@ -121,7 +121,7 @@ class EvalConfig:
             raise ConfigError(f"episodes must be >= 1, got {self.episodes=}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ConfigError(f"max_steps must be >= 1, got {self.max_steps=}")
-        from trainers.baselines import check_baseline
+        from trainers.evaluate.baselines import check_baseline
 
         check_baseline(self.baseline)
 
@@ -242,7 +242,7 @@ def evaluate_policy(policy: Any, env: Any, seeds: list[int], baseline: str = "no
     With ``rollout_dir``, each episode's arrays go to ``rollout_dir/seed_<seed:05d>.npz`` and its
     entry gets ``"rollout": rollout_rel + that file name``.
     """
-    from trainers.baselines import make_controller, policy_config
+    from trainers.evaluate.baselines import make_controller, policy_config
 
     cfg = policy_config(policy)
     controller = make_controller(policy, baseline)
@@ -270,7 +270,7 @@ def run_eval(cfg: EvalConfig, cancel: Any = None, run_dir: str | os.PathLike | N
     from fgo_studio.checkpoint import load_checkpoint
     from fgo_studio.data.render import dataset_spec
     from fgo_studio.data.sim_env import MODEL_SEED, make_dataset_env
-    from trainers.distributed import resolve_device
+    from trainers.train.distributed import resolve_device
 
     device = resolve_device(cfg.device)
     if cfg.threads:

@@ -191,7 +191,7 @@ def _experiment_args(args: dict[str, Any]) -> SimpleNamespace:
     file predates, its value then (:data:`LEGACY_ARGS`) or else today's default."""
     from dataclasses import asdict
 
-    from trainers.experiment import SmoothnessArgs
+    from trainers.experiments.smoothness import SmoothnessArgs
 
     full = {**asdict(SmoothnessArgs()), **LEGACY_ARGS, **args}
     return SimpleNamespace(**{k: tuple(v) if isinstance(v, list) else v for k, v in full.items()})
@@ -199,7 +199,7 @@ def _experiment_args(args: dict[str, Any]) -> SimpleNamespace:
 
 def _eval_keys(doc: _Doc, args: dict[str, Any]) -> list[str]:
     """Keys of ``evaluations`` in table order, as the experiment lists them."""
-    from trainers.experiment import _method_evals
+    from trainers.experiments.smoothness import _method_evals
 
     try:
         return [key for key, *_ in _method_evals(_experiment_args(args))]
@@ -303,7 +303,7 @@ def _multi(doc: _Doc, run_dir: Path) -> tuple[list[Method], tuple[int, ...], dic
 
 
 def _over_seeds(xs: list[float]) -> dict[str, float]:
-    """Mean and sample std (ddof 1) over seeds, as ``trainers.experiment.run_seeds`` reports them."""
+    """Mean and sample std (ddof 1) over seeds, as ``trainers.experiments.smoothness.run_seeds`` reports them."""
     m = sum(xs) / len(xs)
     sd = math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1)) if len(xs) > 1 else 0.0
     return {"mean": m, "std": sd, "n": len(xs)}

@@ -50,7 +50,7 @@ class BenchViewerArgs:
     json: bool = False
     """Also print one JSON line."""
     workflow: bool = False
-    """Also time the studio workflow (viewers.bench_workflow): start command to a usable page, and the
+    """Also time the studio workflow (viewers.bench.workflow): start command to a usable page, and the
     Replay frame rate alone and while two trainings (the baseline and registry.DEFAULT_METHOD) run."""
 
 
@@ -63,7 +63,7 @@ def trace_times(preset: str, repeats: int, methods: Sequence[str] | None = None)
 
     Returns ``{"seconds": {m: s}, "evals": {m: n}, "ratio_vs_baseline": {m: r}}`` plus the flat
     ``<m>_s`` and ``<m>_evals`` of earlier versions (``dp3_s``, ``fgo_evals``, ...)."""
-    from viewers import inspection as ins
+    from viewers.inspect import traces as ins
 
     names = bench_methods(methods)
     rng = np.random.default_rng(0)
@@ -90,7 +90,7 @@ def trace_times(preset: str, repeats: int, methods: Sequence[str] | None = None)
 
 def slider_latency(changes: int) -> dict[str, float]:
     """p50 / p95 / max [ms] of step-slider changes in the Inspect tab of an in-process studio."""
-    from viewers.app import StudioApp
+    from viewers.studio.app import StudioApp
 
     with tempfile.TemporaryDirectory() as ws:
         app = StudioApp(task="lift", port=0, verbose=False, workspace=ws)
@@ -112,7 +112,7 @@ def rrd_throughput(episodes: int, steps: int, points: int) -> dict[str, float]:
     """Seconds, MB/s (file bytes) and frames/s of logging a synthetic point-cloud dataset."""
     from fgo_studio.data.store import ReplayStore
     from trainers.synthetic import synthetic_episode
-    from viewers.rerun_data import write_dataset_rrd
+    from viewers.rerun.data import write_dataset_rrd
 
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "pc.zarr"
@@ -171,7 +171,7 @@ def main(argv: list[str], prog: str) -> int:
     print(f".rrd logging, {a.episodes} episodes x {a.steps} frames, 2 x {a.points}-point clouds: {r['mb']:.1f} MB in "
           f"{r['seconds']:.2f} s = {r['mb_per_s']:.1f} MB/s, {r['frames_per_s']:.0f} frames/s")
     if a.workflow:
-        from viewers.bench_workflow import replay_rate_under_training, time_to_usable_page
+        from viewers.bench.workflow import replay_rate_under_training, time_to_usable_page
 
         out["page"] = time_to_usable_page()
         out["replay"] = replay_rate_under_training()

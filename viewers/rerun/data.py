@@ -25,7 +25,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from fgo_studio.errors import DatasetError, FGOStudioError
-from viewers.rerun_log import FRAME_TIMELINE, atomic_rrd
+from viewers.rerun.log import FRAME_TIMELINE, atomic_rrd
 
 EPISODE_TIMELINE = "episode"
 EVAL_METRICS = ("success", "length", "atv", "jerk_rms", "latency_ms")
@@ -60,8 +60,8 @@ def write_dataset_rrd(out: str | os.PathLike, path: str | os.PathLike, episodes:
     from fgo_studio.config import is_point_cloud_key
     from fgo_studio.data.store import ReplayStore
     from fgo_studio.metrics import APPROACH_STEPS, atv, jerk_rms
-    from viewers.chunk_views import dct_energy
-    from viewers.inspection import action_dim_names
+    from viewers.inspect.chunk_views import dct_energy
+    from viewers.inspect.traces import action_dim_names
 
     t0 = time.perf_counter()
     if max_points is not None and max_points < 1:
@@ -119,7 +119,7 @@ def write_eval_rrd(out: str | os.PathLike, results_path: str | os.PathLike) -> d
     import rerun as rr
     import rerun.blueprint as rrb
 
-    from trainers.evaluate import format_table, results_rows
+    from trainers.evaluate.runner import format_table, results_rows
     from trainers.run_folder import read_json
 
     results = read_json(results_path, "evaluation results file")

@@ -7,7 +7,7 @@ episodes, checkpoints every ``ckpt_every`` steps plus ``latest.pt`` and ``best.p
 validation loss), and an ``events.jsonl`` the studio tails.
 
 Resume restores the weights, the EMA, the optimiser, the LR schedule, the RNG states and the
-step; the data order is a function of ``(seed, epoch)`` (:mod:`trainers.data_order`), so an
+step; the data order is a function of ``(seed, epoch)`` (:mod:`trainers.train.data_order`), so an
 interrupted run that resumes ends where an uninterrupted one would.
 
 :func:`train` is the entry point; it builds a :class:`Trainer`, whose methods name the parts of a
@@ -51,10 +51,10 @@ from fgo_studio.config import PolicyConfig, is_point_cloud_key, make_policy_conf
 from fgo_studio.cpu import ThreadBudget, keep_freed_memory
 from fgo_studio.errors import CheckpointError, ConfigError, DatasetError
 from trainers.cancel import CancelToken
-from trainers.data_order import BatchOrder, collate
-from trainers.distributed import DistInfo, any_flag, setup, teardown
+from trainers.train.data_order import BatchOrder, collate
+from trainers.train.distributed import DistInfo, any_flag, setup, teardown
 from trainers.run_folder import EventLog, RunFolder, RunFolderLocked, RunLock, write_json_atomic
-from trainers.train_config import TrainConfig
+from trainers.train.config import TrainConfig
 
 LOWDIM_KEYS = ("agent_pos", "object_state")
 
@@ -177,7 +177,7 @@ class Trainer:
 
     Args:
         cfg: the training configuration.
-        info: this process's place in a ``torchrun`` job (:func:`trainers.distributed.setup`).
+        info: this process's place in a ``torchrun`` job (:func:`trainers.train.distributed.setup`).
         cancel: cooperative cancel flag (checked after every step).
         progress: show a tqdm bar on rank 0.
         threads: this process's thread claim; re-checked during the run so that jobs started or
@@ -393,7 +393,7 @@ class Trainer:
         """Roll out the averaged policy in the simulator, log an 'eval' event (rank 0), return the aggregate."""
         from fgo_studio.data.render import dataset_spec
         from fgo_studio.data.sim_env import MODEL_SEED, make_dataset_env
-        from trainers.evaluate import aggregate, evaluate_policy
+        from trainers.evaluate.runner import aggregate, evaluate_policy
 
         if self._env is None:
             task = self.store.attrs.get("task", "lift")

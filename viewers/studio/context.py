@@ -1,14 +1,14 @@
 """``StudioContext``: the small set of things a studio panel may use.
 
-A panel never sees the whole :class:`~viewers.app.StudioApp`; it gets this context:
+A panel never sees the whole :class:`~viewers.studio.app.StudioApp`; it gets this context:
 
 - ``server``: the viser server (GUI and scene);
 - ``env``: the task's :class:`~fgo_studio.sim.env.SimEnv`, touched **only** on the sim worker;
-- ``sim``: the sim worker (:class:`~viewers.worker.Worker` paced at the control rate, 20 Hz):
+- ``sim``: the sim worker (:class:`~viewers.studio.workers.Worker` paced at the control rate, 20 Hz):
   reset, step, replayed states, scene pushes;
 - ``compute``: the compute worker: policy inference, denoising traces, file I/O, anything that
   may take seconds and must never stall playback;
-- ``jobs``: the :class:`~trainers.jobs.JobManager` over ``workspace/runs``;
+- ``jobs``: the :class:`~trainers.jobs.manager.JobManager` over ``workspace/runs``;
 - ``workspace``: the studio's folder, with datasets under ``data/`` and runs and jobs under
   ``runs/``;
 - ``push_scene()``, ``notify()``, ``activate()`` and ``panel()`` (find another panel).
@@ -24,9 +24,9 @@ if TYPE_CHECKING:
     import viser
 
     from fgo_studio.sim.env import SimEnv
-    from trainers.jobs import JobManager
+    from trainers.jobs.manager import JobManager
     from viewers.panels.base import Panel
-    from viewers.worker import Worker
+    from viewers.studio.workers import Worker
 
 
 @dataclass

@@ -105,8 +105,8 @@ def replay_rate_under_training(seconds: float = 15.0, train_steps: int = 100_000
 
     from fgo_studio.data.generate import generate_dataset
     from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD, get_method
-    from trainers.jobs import JobManager
-    from viewers.app import StudioApp
+    from trainers.jobs.manager import JobManager
+    from viewers.studio.app import StudioApp
     from viewers.panels.train import quickstart_train_config
 
     methods = tuple(dict.fromkeys((DEFAULT_BASELINE, DEFAULT_METHOD) if methods is None else methods))

@@ -5,7 +5,7 @@ root holding:
 
 - ``spec.json``   what to run: ``{"kind": "train"|"eval"|"render"|"generate"|"command", ...}``;
 - ``job.json``    the manager's record: id, kind, state, pid, created/started/ended times;
-- ``status.json`` written only by the worker (``trainers.worker``): its final state, so the
+- ``status.json`` written only by the worker (``trainers.jobs.worker``): its final state, so the
   manager and the worker never write the same file;
 - ``events.jsonl`` progress, read with :class:`trainers.run_folder.EventReader`;
 - ``worker.log``  the worker's stdout and stderr.
@@ -73,7 +73,7 @@ class JobRecord:
 
 
 def _pid_alive(pid: int | None) -> bool:
-    """True when ``pid`` is a live (not zombie) ``trainers.worker`` process."""
+    """True when ``pid`` is a live (not zombie) ``trainers.jobs.worker`` process."""
     if not pid:
         return False
     try:
@@ -95,7 +95,7 @@ def _pid_alive(pid: int | None) -> bool:
             if stat.rsplit(")", 1)[1].split()[0] in ("Z", "X"):
                 return False
             cmd = (proc / "cmdline").read_bytes()
-            return b"trainers.worker" in cmd  # guards against a reused pid
+            return b"trainers.jobs.worker" in cmd  # guards against a reused pid
         except OSError:
             return False
     return True
@@ -150,7 +150,7 @@ class JobManager:
     def submit(self, kind: str, spec: dict[str, Any], name: str | None = None, start: bool = True) -> JobRecord:
         """Create a job folder with ``spec.json`` and a queued ``job.json``; start it if a slot is free.
 
-        ``spec`` is what the worker runs (see ``trainers.worker``); ``kind`` is stored in it.
+        ``spec`` is what the worker runs (see ``trainers.jobs.worker``); ``kind`` is stored in it.
         """
         if kind not in JOB_KINDS:
             raise ConfigError(f"unknown job kind {kind!r}; expected one of {JOB_KINDS}")
@@ -186,7 +186,7 @@ class JobManager:
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
         proc = subprocess.Popen(
-            [self.python, "-m", "trainers.worker", str(run.root)],
+            [self.python, "-m", "trainers.jobs.worker", str(run.root)],
             stdout=log,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,

@@ -16,7 +16,7 @@ stopped: the dataset resumes, trainings resume from ``latest.pt``, finished eval
 
 ``--seeds 0 1 2`` runs the whole experiment once per seed under ``DIR/seed_<s>/`` and adds the
 mean ± std over seeds (``DIR/results.md``, ``DIR/success_vs_jerk.png``). ``--background``
-submits the same command as a job (``trainers.jobs``, folder under ``--jobs-root``) and returns;
+submits the same command as a job (``trainers.jobs.manager``, folder under ``--jobs-root``) and returns;
 ``fgo-studio jobs list`` follows it and a resumed job continues where it stopped.
 
 The defaults are sized for a 2-core CPU with ``--obs lowdim`` (timings in docs/notebook/).
@@ -35,7 +35,7 @@ import tyro
 
 from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD
 from fgo_studio.sim.tasks import DEFAULT_TASK, registered_tasks
-from trainers.train_config import registered_methods
+from trainers.train.config import registered_methods
 
 
 @dataclass(frozen=True)
@@ -148,13 +148,13 @@ def _earlier_timings(path: Path) -> list[dict[str, float]]:
 
 def _train_one(cfg) -> str:
     """Train one policy (top level so a spawned process can run it); returns latest.pt."""
-    from trainers.train import train
+    from trainers.train.loop import train
 
     return str(train(cfg).latest)
 
 
 def _eval_one(cfg) -> dict:
-    from trainers.evaluate import run_eval
+    from trainers.evaluate.runner import run_eval
 
     return run_eval(cfg)
 
@@ -273,7 +273,7 @@ def _curve_configs(args: SmoothnessArgs, root: Path, common: dict) -> dict[tuple
     :func:`curve_steps` but the last (that one is the main evaluation of ``latest.pt``), into
     ``eval/curve/<run>_step_XXXXXXX.json``. A missing checkpoint (a run folder trained with another
     ``ckpt_every``) leaves its step out and is named."""
-    from trainers.evaluate import EvalConfig
+    from trainers.evaluate.runner import EvalConfig
     from trainers.run_folder import RunFolder
 
     cfgs, missing = {}, []
@@ -318,11 +318,11 @@ def run_smoothness(args: SmoothnessArgs) -> dict:
     """Run the whole experiment for ``args.seed``; returns the results also written to ``DIR/results.json``."""
     from fgo_studio.atomic import atomic_write_text
     from fgo_studio.data.generate import generate_dataset
-    from trainers.evaluate import EvalConfig, format_table, results_rows
-    from trainers.experiment_plots import plot_success_vs_step, plot_tradeoff, plot_val_loss
+    from trainers.evaluate.runner import EvalConfig, format_table, results_rows
+    from trainers.experiments.plots import plot_success_vs_step, plot_tradeoff, plot_val_loss
     from trainers.run_folder import write_json_atomic
     from fgo_studio.registry import method_label
-    from trainers.train_config import TrainConfig
+    from trainers.train.config import TrainConfig
 
     root = Path(args.out)
     root.mkdir(parents=True, exist_ok=True)
@@ -438,7 +438,7 @@ def run_seeds(args: SmoothnessArgs) -> dict:
     deviation over seeds (not over episodes).
     """
     from fgo_studio.atomic import atomic_write_text
-    from trainers.experiment_plots import plot_success_vs_step, plot_tradeoff
+    from trainers.experiments.plots import plot_success_vs_step, plot_tradeoff
     from trainers.run_folder import write_json_atomic
 
     root = Path(args.out)
@@ -475,7 +475,7 @@ def run_seeds(args: SmoothnessArgs) -> dict:
 
 def submit_background(args: SmoothnessArgs, argv: list[str]) -> str:
     """Submit ``fgo-studio experiment smoothness ARGV`` (without --background) as a job; returns its id."""
-    from trainers.jobs import JobManager
+    from trainers.jobs.manager import JobManager
 
     rest = [a for a in argv if a not in ("--background", "--no-background")]
     out = str(Path(args.out).resolve())

@@ -23,18 +23,18 @@ from pathlib import Path
 
 from fgo_studio.sim.tasks import DEFAULT_TASK
 
-log = logging.getLogger("viewers.studio")
+log = logging.getLogger("viewers.studio.command")
 
 ROBOSUITE_LOGGER = "robosuite_logs"
 """The logger robosuite writes its console messages to (``robosuite.utils.log_utils``)."""
 
 
 class _ToDebugLog(logging.Filter):
-    """On robosuite's logger: re-log each record at debug level under ``viewers.studio.robosuite``, drop the original."""
+    """On robosuite's logger: re-log each record at debug level under ``viewers.studio.command.robosuite``, drop the original."""
 
     def __init__(self) -> None:
         super().__init__()
-        self.target = logging.getLogger("viewers.studio.robosuite")
+        self.target = logging.getLogger("viewers.studio.command.robosuite")
         self.routed = 0
 
     def filter(self, record: logging.LogRecord) -> bool:
@@ -197,8 +197,8 @@ def main(argv: list[str], prog: str = "fgo-studio studio") -> int:
     import time
 
     workspace = Path(cfg.workspace).expanduser().resolve()
-    setup_logging(workspace, cfg.verbose)  # before robosuite is imported (by viewers.app's imports)
-    from viewers.app import StudioApp
+    setup_logging(workspace, cfg.verbose)  # before robosuite is imported (by viewers.studio.app's imports)
+    from viewers.studio.app import StudioApp
 
     # One try from the first statement on: a SIGINT between two blocks (right after a print, say,
     # on a loaded machine) used to escape both and end the studio with 130 instead of stopping it.

@@ -1,11 +1,11 @@
 """``StudioApp``: the viser server, the task's MuJoCo scene in the browser, and the panels.
 
-The app owns one :class:`~fgo_studio.sim.env.SimEnv` and two :class:`~viewers.worker.Worker`
+The app owns one :class:`~fgo_studio.sim.env.SimEnv` and two :class:`~viewers.studio.workers.Worker`
 threads: the **sim worker**, the only thread that touches the env and pushes the scene, paced at
 the task's control rate; and the **compute worker** for policy inference, denoising traces and
 file I/O, so a trace that takes seconds on a CPU never stalls playback. Panels live in tabs of
 one tab group in the control panel, built in the order of :data:`viewers.panels.PANELS`; each
-receives a :class:`~viewers.context.StudioContext`, not the app.
+receives a :class:`~viewers.studio.context.StudioContext`, not the app.
 
 The scene is mjviser's :class:`ViserMujocoScene` of robosuite's compiled model. robosuite puts
 collision geoms in group 0, visual meshes in group 1 and controller target markers in group 2;
@@ -67,11 +67,11 @@ class StudioApp:
         from mjviser import ViserMujocoScene
 
         from fgo_studio.data.sim_env import make_dataset_env
-        from trainers.jobs import JobManager
-        from viewers.context import StudioContext
+        from trainers.jobs.manager import JobManager
+        from viewers.studio.context import StudioContext
         from viewers.panels import PANELS
-        from viewers.scene_colors import scene_model
-        from viewers.worker import Worker
+        from viewers.studio.scene_colors import scene_model
+        from viewers.studio.workers import Worker
 
         # The model's random parameters (Lift's cube size) come from the datasets' model seed, so an
         # episode recorded here renders and replays in the same model as generated ones.
@@ -83,7 +83,7 @@ class StudioApp:
         self._scene_lock = threading.Lock()
         try:
             self.server.gui.configure_theme(control_width="medium")
-            # a copy of the model whose textured boxes carry their texture's colour (viewers.scene_colors)
+            # a copy of the model whose textured boxes carry their texture's colour (viewers.studio.scene_colors)
             self.scene = ViserMujocoScene(self.server, scene_model(self.env.raw.sim.model._model), num_envs=1)
             self._show_only_visual_geoms()
             self.server.initial_camera.position = CAMERA_POSITION

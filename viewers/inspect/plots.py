@@ -1,9 +1,9 @@
 """Plot data of the Inspect tab for one reverse step: plain numpy tuples ready for a uPlot handle.
 
-Each per-trace function takes a :class:`~viewers.inspection.PolicyTrace`, a step index and an
+Each per-trace function takes a :class:`~viewers.inspect.traces.PolicyTrace`, a step index and an
 action dimension, and returns ``(x, y1, y2, ...)`` float64 arrays of equal length; the set-level
 ones (schedules, numbers, Haar and band tables) take the whole
-:class:`~viewers.inspection.TraceSet` and have a column or series per traced entry, the
+:class:`~viewers.inspect.traces.TraceSet` and have a column or series per traced entry, the
 reference first. The tab assigns them to its uPlot and Markdown handles; nothing here touches
 viser. Labels and colours come from :mod:`fgo_studio.registry`, band views from the methods'
 ``has_branches`` and ``uses_cutoff``: no method is named here.
@@ -19,7 +19,7 @@ import functools
 
 import numpy as np
 
-from viewers.chunk_views import dct_energy, energy_above, haar_band_names, haar_energy, haar_signal_components
+from viewers.inspect.chunk_views import dct_energy, energy_above, haar_band_names, haar_energy, haar_signal_components
 
 BAR_HALF_WIDTH = 0.4
 """Half the width of an index's slot that its bars use."""
@@ -120,7 +120,7 @@ def band_markdown(horizon: int, f_base: int, f_t: int, omega: float) -> str:
 
 
 def trace_method(t) -> str:
-    """The registered method of a :class:`~viewers.inspection.PolicyTrace` (its config's ``policy``)."""
+    """The registered method of a :class:`~viewers.inspect.traces.PolicyTrace` (its config's ``policy``)."""
     return t.config.policy if t.config is not None else t.name
 
 
@@ -197,7 +197,7 @@ def schedule_series(entries) -> list[tuple[str, str, tuple[int, int, int]]]:
 
 def schedules_curves(pair, step: int) -> tuple[np.ndarray, ...]:
     """``(step index, *series of schedule_series, marker)`` over the reverse steps of every trace
-    of ``pair`` (a :class:`~viewers.inspection.TraceSet`); ``ω_t`` scaled by N as in
+    of ``pair`` (a :class:`~viewers.inspect.traces.TraceSet`); ``ω_t`` scaled by N as in
     :func:`schedule_curves`; the marker spikes to N at ``step``."""
     n = pair.n_steps
     horizon = float(pair.reference.horizon)
@@ -210,7 +210,7 @@ def schedules_curves(pair, step: int) -> tuple[np.ndarray, ...]:
 
 
 def trace_entries(pair) -> tuple[tuple[str, str], ...]:
-    """``((entry name, method), ...)`` of a :class:`~viewers.inspection.TraceSet`, in order."""
+    """``((entry name, method), ...)`` of a :class:`~viewers.inspect.traces.TraceSet`, in order."""
     return tuple((name, trace_method(t)) for name, t in pair.traces.items())
 
 
@@ -239,7 +239,7 @@ def step_numbers(pair, step: int, dim: int | None) -> dict[str, dict[str, float]
 def numbers_markdown(pair, step: int, dim: int | None, nums: dict | None = None) -> str:
     """The Numbers section: this step's values and the final chunks' metrics, a column per traced
     entry (the reference first), and each other entry's distance to the reference."""
-    from viewers.chunk_views import chunk_distance
+    from viewers.inspect.chunk_views import chunk_distance
 
     nums = nums or step_numbers(pair, step, dim)
     ts = list(pair.traces.values())

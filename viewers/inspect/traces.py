@@ -10,7 +10,7 @@ simulator's current state) and a seed. Every sampler starts from one ``x_T`` dra
 ``L_{f_t}(x_t)``, ``x̂_0``) in normalised units (where the sampler filters; spectra, energy above
 ``f_t`` and Haar levels are computed there) and in action units (world-frame metres for dims 0–2;
 the 3-D paths and per-dimension plots). The per-step views are plain numpy functions in
-:mod:`viewers.chunk_views`.
+:mod:`viewers.inspect.chunk_views`.
 """
 
 from __future__ import annotations
@@ -329,8 +329,8 @@ class PolicyTrace:
 
     @functools.cached_property
     def final_metrics(self) -> dict[str, float]:
-        """:func:`viewers.chunk_views.chunk_metrics` of the final chunk (computed once)."""
-        from viewers.chunk_views import chunk_metrics
+        """:func:`viewers.inspect.chunk_views.chunk_metrics` of the final chunk (computed once)."""
+        from viewers.inspect.chunk_views import chunk_metrics
 
         return chunk_metrics(self.final_action)
 

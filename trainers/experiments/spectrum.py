@@ -135,8 +135,8 @@ def run_spectrum(args: SpectrumArgs) -> dict[str, Any]:
     """Spectra of the demonstrations and of every checkpoint; returns the JSON-ready result."""
     from fgo_studio.checkpoint import load_checkpoint
     from fgo_studio.cpu import ThreadBudget
-    from trainers.distributed import resolve_device
-    from trainers.evaluate import apply_sampling_overrides
+    from trainers.train.distributed import resolve_device
+    from trainers.evaluate.runner import apply_sampling_overrides
 
     budget = ThreadBudget(args.threads, label="spectrum")
     budget.apply()

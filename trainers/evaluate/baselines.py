@@ -1,7 +1,7 @@
 """Evaluation-time baselines around any policy (docs/method.md, "Baselines the paper compares against").
 
 A *controller* turns observation histories into the action commands executed next; the
-evaluation runner (``trainers.evaluate``) only talks to controllers:
+evaluation runner (``trainers.evaluate.runner``) only talks to controllers:
 
 - :class:`ChunkController`: the plain policy. Predicts a chunk of ``N`` actions and executes
   ``Ta = n_action_steps`` of them, starting at index ``To − 1``.

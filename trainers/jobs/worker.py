@@ -1,4 +1,4 @@
-"""The process that runs one background job: ``python -m trainers.worker RUN_DIR``.
+"""The process that runs one background job: ``python -m trainers.jobs.worker RUN_DIR``.
 
 It reads ``RUN_DIR/spec.json`` (``{"kind": ..., ...}``), runs the job, and writes its final
 state to ``RUN_DIR/status.json`` (``finished``, ``cancelled`` or ``failed`` with the error).
@@ -52,11 +52,11 @@ def _run_command(spec: dict[str, Any], run: RunFolder, token: CancelToken) -> st
 
 
 def _run_torchrun(spec: dict[str, Any], run: RunFolder, token: CancelToken) -> str:
-    """A train job over ``spec["nproc"]`` processes: ``torchrun -m trainers.train_entry``."""
+    """A train job over ``spec["nproc"]`` processes: ``torchrun -m trainers.train.entry``."""
     import socket
 
     from trainers.run_folder import read_events
-    from trainers.train_config import TrainConfig
+    from trainers.train.config import TrainConfig
 
     cfg = TrainConfig.from_dict({**spec.get("config", {}), "out": str(run.root)})  # validates
     cfg_path = run.root / "train_config.json"
@@ -65,7 +65,7 @@ def _run_torchrun(spec: dict[str, Any], run: RunFolder, token: CancelToken) -> s
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     argv = [sys.executable, "-m", "torch.distributed.run", f"--nproc_per_node={int(spec['nproc'])}",
-            "--master_addr=127.0.0.1", f"--master_port={port}", "-m", "trainers.train_entry", str(cfg_path)]
+            "--master_addr=127.0.0.1", f"--master_port={port}", "-m", "trainers.train.entry", str(cfg_path)]
     try:
         _run_command({"argv": argv, "env": spec.get("env", {})}, run, token)
     except RuntimeError:
@@ -131,14 +131,14 @@ def run_job(run_dir: str | os.PathLike, token: CancelToken) -> str:
     if kind == "train" and int(spec.get("nproc", 1)) > 1:
         return _run_torchrun(spec, run, token)
     if kind == "train":
-        from trainers.train import TrainConfig, train
+        from trainers.train.loop import TrainConfig, train
 
         cfg = TrainConfig.from_dict({**spec.get("config", {}), "out": str(run.root)})
         status = train(cfg, cancel=token).status
         return "cancelled" if status == "cancelled" else "finished"
     if kind == "eval":
         from fgo_studio.cpu import ThreadBudget
-        from trainers.evaluate import EvalConfig, run_eval
+        from trainers.evaluate.runner import EvalConfig, run_eval
 
         cfg = EvalConfig.from_dict(spec.get("config", {}))
         ThreadBudget(cfg.threads, label=f"eval job {run.root.name}").apply()
@@ -163,7 +163,7 @@ def run_job(run_dir: str | os.PathLike, token: CancelToken) -> str:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if len(argv) != 1:
-        print("usage: python -m trainers.worker RUN_DIR", file=sys.stderr)
+        print("usage: python -m trainers.jobs.worker RUN_DIR", file=sys.stderr)
         return 2
     run = RunFolder(argv[0])
     token = CancelToken().install((signal.SIGTERM, signal.SIGINT))

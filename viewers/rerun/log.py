@@ -128,7 +128,7 @@ def trace_blueprint(dim_names: list[str], names: tuple[str, ...] = ("dp3", "fgo"
 # ----------------------------------------------------------------------------------- trace
 def summary_markdown(pair: Any) -> str:
     """The trace's inputs and numbers as Markdown (the .rrd's ``trace/summary``), a column per entry."""
-    from viewers.chunk_views import chunk_distance, chunk_metrics
+    from viewers.inspect.chunk_views import chunk_distance, chunk_metrics
 
     ts = list(pair.traces.values())
     ms = [chunk_metrics(t.final_action) for t in ts]
@@ -151,11 +151,11 @@ def summary_markdown(pair: Any) -> str:
 
 
 def log_policy_trace(rec: Any, t: Any, dim_names: list[str]) -> None:
-    """Log one :class:`~viewers.inspection.PolicyTrace` on the ``denoise_step`` timeline."""
+    """Log one :class:`~viewers.inspect.traces.PolicyTrace` on the ``denoise_step`` timeline."""
     import rerun as rr
 
-    from viewers.chunk_views import dct_energy, energy_above, haar_band_names, haar_energy, haar_levels
-    from viewers.inspection import CHUNK_LABELS, CHUNKS
+    from viewers.inspect.chunk_views import dct_energy, energy_above, haar_band_names, haar_energy, haar_levels
+    from viewers.inspect.traces import CHUNK_LABELS, CHUNKS
 
     p = t.name
     steps = np.arange(t.n_steps)
@@ -199,10 +199,10 @@ def compare_entity(index: int, name: str) -> str:
 
 
 def log_trace_pair(rec: Any, pair: Any, dim_names: list[str] | None = None) -> None:
-    """Log a :class:`~viewers.inspection.TraceSet` (every trace, the comparisons with the first, the summary) to ``rec``."""
+    """Log a :class:`~viewers.inspect.traces.TraceSet` (every trace, the comparisons with the first, the summary) to ``rec``."""
     import rerun as rr
 
-    from viewers.inspection import action_dim_names
+    from viewers.inspect.traces import action_dim_names
 
     traces = list(pair.traces.values())
     ref = traces[0]
@@ -225,9 +225,9 @@ def log_trace_pair(rec: Any, pair: Any, dim_names: list[str] | None = None) -> N
 
 
 def write_trace_rrd(path: str | os.PathLike, pair: Any) -> Path:
-    """Write ``pair`` (a :class:`~viewers.inspection.TraceSet`) to ``path`` atomically with the
+    """Write ``pair`` (a :class:`~viewers.inspect.traces.TraceSet`) to ``path`` atomically with the
     default trace blueprint; returns the path."""
-    from viewers.inspection import action_dim_names
+    from viewers.inspect.traces import action_dim_names
 
     dims = action_dim_names(pair.reference.final_action.shape[1])
     with atomic_rrd(path, blueprint=trace_blueprint(dims, pair.names)) as rec:

@@ -48,7 +48,7 @@ UNTRAINED_WORD = "untrained"
 
 def checkpoint_specs(a: LogTraceArgs) -> list[tuple[str, str | None, str | None]]:
     """``(entry name, path or None, method or None)`` of every entry ``a`` names (see
-    :func:`viewers.inspection.load_policies`); raises ``ConfigError`` on a malformed ``--ckpt``."""
+    :func:`viewers.inspect.traces.load_policies`); raises ``ConfigError`` on a malformed ``--ckpt``."""
     from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD, get_method
 
     specs: list[tuple[str, str | None, str | None]] = []
@@ -69,11 +69,11 @@ def checkpoint_specs(a: LogTraceArgs) -> list[tuple[str, str | None, str | None]
 
 def trace_pair_from_args(a: LogTraceArgs):
     """Load the policies and the observation named by ``a`` and trace them all from one x_T
-    (returns a :class:`~viewers.inspection.TraceSet`)."""
+    (returns a :class:`~viewers.inspect.traces.TraceSet`)."""
     import torch
 
     from fgo_studio.config import is_point_cloud_key
-    from viewers import inspection as ins
+    from viewers.inspect import traces as ins
 
     if a.threads:
         torch.set_num_threads(a.threads)
@@ -113,7 +113,7 @@ def trace_pair_from_args(a: LogTraceArgs):
 
 def trace_main(argv: list[str], prog: str) -> int:
     a = tyro.cli(LogTraceArgs, args=argv, prog=prog)
-    from viewers.rerun_log import atomic_rrd_check, write_trace_rrd
+    from viewers.rerun.log import atomic_rrd_check, write_trace_rrd
 
     atomic_rrd_check(a.out)  # a bad --out fails before minutes of work
     pair = trace_pair_from_args(a)
@@ -148,8 +148,8 @@ class LogEvalArgs:
 
 def dataset_main(argv: list[str], prog: str) -> int:
     a = tyro.cli(LogDatasetArgs, args=argv, prog=prog)
-    from viewers.rerun_log import atomic_rrd_check
-    from viewers.rerun_data import write_dataset_rrd
+    from viewers.rerun.log import atomic_rrd_check
+    from viewers.rerun.data import write_dataset_rrd
 
     atomic_rrd_check(a.out)
     info = write_dataset_rrd(a.out, a.path, episodes=a.episodes, max_points=a.max_points)
@@ -160,8 +160,8 @@ def dataset_main(argv: list[str], prog: str) -> int:
 
 def eval_main(argv: list[str], prog: str) -> int:
     a = tyro.cli(LogEvalArgs, args=argv, prog=prog)
-    from viewers.rerun_log import atomic_rrd_check
-    from viewers.rerun_data import write_eval_rrd
+    from viewers.rerun.log import atomic_rrd_check
+    from viewers.rerun.data import write_eval_rrd
 
     atomic_rrd_check(a.out)
     info = write_eval_rrd(a.out, a.results)

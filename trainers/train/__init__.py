@@ -1,0 +1,1 @@
+"""Training: the loop, its config, data order, DistributedDataParallel and the torchrun entry."""

@@ -1,0 +1,1 @@
+"""The studio's benches: a trace's cost on the compute worker and a whole workflow."""

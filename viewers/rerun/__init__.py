@@ -1,0 +1,1 @@
+"""Headless Rerun logging: traces, datasets and evaluations to .rrd files, and the `log` commands."""
