@@ -2,8 +2,9 @@
 
 Paper symbols ↔ names (see README):
     N ↔ ``horizon``, To ↔ ``n_obs_steps``, Ta ↔ ``n_action_steps``, K ↔ ``num_train_timesteps``,
-    f_base ↔ ``FrequencyGuidance.f_base``, p_base ↔ ``p_base``, β ↔ ``kfc_beta``,
-    f_t / ω_t ↔ ``schedule`` (``fgo_studio.schedules``).
+    and FGO's own symbols (f_base, p_base, β, f_t / ω_t) ↔ ``FrequencyGuidance`` in
+    :mod:`fgo_studio.methods.fgo`, held in ``PolicyConfig.settings`` (each method's own settings
+    live in :mod:`fgo_studio.methods`).
 
 Observation keys: a key whose name starts with ``point_cloud`` holds a point cloud of shape
 ``(P, 3)`` per frame (world frame, metres); every other key is low-dimensional, shape ``(D,)``.
@@ -16,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from fgo_studio.errors import ConfigError
+from fgo_studio.methods.fgo import FrequencyGuidance  # noqa: F401  (re-exported: its historical home)
 
 POINT_CLOUD_PREFIX = "point_cloud"
 
@@ -23,37 +25,6 @@ POINT_CLOUD_PREFIX = "point_cloud"
 def is_point_cloud_key(key: str) -> bool:
     """True when ``key`` names a point-cloud observation (shape ``(P, 3)`` per frame)."""
     return key.startswith(POINT_CLOUD_PREFIX)
-
-
-@dataclass(frozen=True)
-class FrequencyGuidance:
-    """Frequency Guidance Operator settings (paper §3)."""
-
-    f_base: int = 3
-    """Lowest cut-off kept by the base branch, in DCT coefficients (0 ≤ f_base ≤ horizon)."""
-    p_base: float = 0.2
-    """Probability of training exactly at f_base."""
-    kfc_beta: float = 0.5
-    """KFC decay β: 0 = no k-f coupling (f_max = N), 1 = linear bound."""
-    schedule: Literal["linear", "cosine", "constant"] = "linear"
-    """Sampling schedule of f_t and ω_t. 'constant' keeps f_t linear and fixes ω_t = constant_weight."""
-    constant_weight: float = 1.0
-    """ω used at every step when schedule='constant' (> 1 extrapolates, as in CFG)."""
-    branch_mode: Literal["auto", "batched", "sequential"] = "auto"
-    """How the base and fine branches run: one forward pass of batch 2B ('batched'), two passes
-    ('sequential'), or 'auto' = batched on CUDA, sequential on CPU (measured faster there)."""
-
-    def __post_init__(self) -> None:
-        if self.f_base < 0:
-            raise ConfigError(f"f_base must be >= 0, got {self.f_base=}")
-        if not 0.0 <= self.p_base <= 1.0:
-            raise ConfigError(f"p_base must be in [0, 1], got {self.p_base=}")
-        if not 0.0 <= self.kfc_beta <= 1.0:
-            raise ConfigError(f"kfc_beta must be in [0, 1], got {self.kfc_beta=}")
-        if self.schedule not in ("linear", "cosine", "constant"):
-            raise ConfigError(f"schedule must be 'linear', 'cosine' or 'constant', got {self.schedule=}")
-        if self.branch_mode not in ("auto", "batched", "sequential"):
-            raise ConfigError(f"branch_mode must be 'auto', 'batched' or 'sequential', got {self.branch_mode=}")
 
 
 @dataclass(frozen=True)
@@ -152,15 +123,22 @@ class PolicyConfig:
     """Ta, actions executed per chunk, starting at index n_obs_steps - 1."""
     network: NetworkConfig = field(default_factory=NetworkConfig)
     scheduler: NoiseSchedulerConfig = field(default_factory=NoiseSchedulerConfig)
-    guidance: FrequencyGuidance = field(default_factory=FrequencyGuidance)
-    """Read only by methods whose registry entry has ``uses_cutoff`` (FGO); the others ignore it
-    (their cut-off is always N)."""
     ema: EMAConfig = field(default_factory=EMAConfig)
+    settings: Any = None
+    """The method's own settings, an instance of its registry entry's settings class
+    (:mod:`fgo_studio.methods`; FGO: ``FrequencyGuidance``); None = that class's defaults."""
 
     def __post_init__(self) -> None:
+        from fgo_studio.methods import settings_class
         from fgo_studio.registry import get_method
 
         get_method(self.policy)  # ConfigError naming the registered methods
+        cls = settings_class(self.policy)
+        if self.settings is None:
+            object.__setattr__(self, "settings", cls())
+        elif not isinstance(self.settings, cls):
+            raise ConfigError(
+                f"settings of method {self.policy!r} must be a {cls.__name__}, got {type(self.settings).__name__}")
         if self.horizon < 1:
             raise ConfigError(f"horizon must be >= 1, got {self.horizon=}")
         if self.n_obs_steps < 1:
@@ -170,8 +148,6 @@ class PolicyConfig:
                 "n_action_steps must satisfy 1 <= n_action_steps <= horizon - n_obs_steps + 1, got "
                 f"{self.n_action_steps=} with {self.horizon=} and {self.n_obs_steps=}"
             )
-        if self.guidance.f_base > self.horizon:
-            raise ConfigError(f"f_base must be <= horizon, got {self.guidance.f_base=} > {self.horizon=}")
         if self.action_dim < 1:
             raise ConfigError(f"action_dim must be >= 1, got {self.action_dim=}")
         if not self.obs_shapes:
@@ -188,26 +164,47 @@ class PolicyConfig:
             raise ConfigError(
                 f"horizon must be divisible by 2**(len(down_dims)-1) = {2**levels}, got {self.horizon=}"
             )
+        if hasattr(self.settings, "validate"):
+            self.settings.validate(self)
+
+    def with_method(self, policy: str, settings: Any = None) -> "PolicyConfig":
+        """A copy for method ``policy`` (same shapes, sizes and scheduler) with ``settings`` (default: its defaults)."""
+        from fgo_studio.methods import settings_class
+
+        return dataclasses.replace(self, policy=policy, settings=settings if settings is not None else settings_class(policy)())
 
     @property
     def obs_shape_dict(self) -> dict[str, tuple[int, ...]]:
         return {k: tuple(s) for k, s in self.obs_shapes}
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict (tuples become lists)."""
+        """JSON-ready dict (tuples become lists); the method's settings under ``"settings"``."""
         return dataclasses.asdict(self)
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> "PolicyConfig":
         """Inverse of :meth:`to_dict`; raises ``ConfigError`` naming an unknown or bad field."""
         try:
+            from fgo_studio.methods import settings_class, settings_from_dict
+            from fgo_studio.registry import get_method
+
             d = dict(d)
             net = NetworkConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.pop("network", {}).items()})
             sched = NoiseSchedulerConfig(**d.pop("scheduler", {}))
-            guid = FrequencyGuidance(**d.pop("guidance", {}))
             ema = EMAConfig(**d.pop("ema", {}))
             obs = tuple((str(k), tuple(int(x) for x in s)) for k, s in d.pop("obs_shapes", ()))
-            return PolicyConfig(network=net, scheduler=sched, guidance=guid, ema=ema, obs_shapes=obs, **d)
+            method = d.get("policy", "fgo")
+            get_method(method)
+            raw = d.pop("settings", None)
+            legacy = d.pop("guidance", None)
+            if raw is None and legacy is not None:
+                # Checkpoints written before per-method settings kept FGO's FrequencyGuidance in a
+                # shared "guidance" field for every method; it becomes the settings of a method
+                # whose settings class has those fields, and is dropped for the others (DP3).
+                fields = {f.name for f in dataclasses.fields(settings_class(method))}
+                raw = {k: v for k, v in legacy.items() if k in fields} if set(legacy) <= fields else {}
+            settings = settings_from_dict(method, raw)
+            return PolicyConfig(network=net, scheduler=sched, ema=ema, obs_shapes=obs, settings=settings, **d)
         except TypeError as e:
             raise ConfigError(f"policy config does not match PolicyConfig's fields: {e}") from e
 
@@ -219,9 +216,17 @@ def make_policy_config(
     preset: str = "cpu-small",
     **overrides: Any,
 ) -> PolicyConfig:
-    """Build a :class:`PolicyConfig` from a network preset name ('paper' or 'cpu-small')."""
+    """Build a :class:`PolicyConfig` from a network preset name ('paper' or 'cpu-small').
+
+    The method's settings default to its values for ``preset``
+    (:func:`fgo_studio.methods.default_settings`); pass ``settings=`` to set them.
+    """
+    from fgo_studio.methods import default_settings
+
     if preset not in NETWORK_PRESETS:
         raise ConfigError(f"unknown preset {preset!r}; available: {sorted(NETWORK_PRESETS)}")
+    if overrides.get("settings") is None:
+        overrides["settings"] = default_settings(policy, preset)
     return PolicyConfig(
         policy=policy,
         obs_shapes=tuple((k, tuple(s)) for k, s in obs_shapes.items()),

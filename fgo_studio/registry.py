@@ -36,13 +36,20 @@ class MethodInfo:
     color: tuple[int, int, int]
     """RGB (0–255) of the method in every plot, scene and Rerun log."""
     uses_cutoff: bool = False
-    """The network is conditioned on a DCT cut-off frequency (``FrequencyGuidance`` applies:
-    the ``--f-base/--p-base/--kfc-beta`` training settings and the sampling ablations)."""
+    """The network is conditioned on a DCT cut-off frequency (the cut-off ablations of the
+    experiment and the spectrum study apply to it)."""
     has_branches: bool = False
     """Each denoising step blends two network evaluations (FGO's base and fine branches), so a
     trace carries both branch outputs and the blend."""
     trace_kinds: tuple[str, ...] = ("x_t", "x0_hat")
     """Chunks a denoising trace of this method holds per step (``fgo_studio.trace``)."""
+    settings: str = ""
+    """``"package.module:Class"`` of the method's own torch-free frozen dataclass of settings
+    (``PolicyConfig.settings``; :mod:`fgo_studio.methods`), or "" when it has none."""
+    branch_labels: tuple[str, str] = ("base", "fine")
+    """What a ``has_branches`` method calls the two network evaluations a trace step stores as
+    ``output_base`` / ``output_fine``; the step's output is ``(1 − ω)·first + ω·second``
+    (FGO: base/fine; CFG: uncond/cond with ω = w; ACG: incoherent/coherent with ω = 1 + w)."""
     description: str = ""
     """One line for the docs and the forms' hints."""
     paper: str = ""
@@ -126,6 +133,17 @@ register_method(MethodInfo(
     paper="Ze et al., 3D Diffusion Policy, RSS 2024"))
 register_method(MethodInfo(
     "fgo", "fgo_studio.policies.fgo:FGOPolicy", "FGO", (204, 0, 102), uses_cutoff=True, has_branches=True,
+    settings="fgo_studio.methods.fgo:FrequencyGuidance",
     trace_kinds=("x_t", "x_base", "x_fine", "x0_hat"),
     description="Frequency Guidance Operator on DP3: trained on low-passed chunks, sampled through sub-frequency manifolds.",
     paper="Frequency-Guided Action Diffusion via Sub-Frequency Manifold Traversal"))
+register_method(MethodInfo(
+    "cfg_dp3", "fgo_studio.policies.cfg_dp3:CFGDP3Policy", "CFG + DP3", (0, 150, 136), has_branches=True,
+    settings="fgo_studio.methods.cfg_dp3:CFGSettings", branch_labels=("uncond", "cond"),
+    description="Classifier-free guidance on DP3: a learned null condition, x̂0 = u + w·(c − u) from one doubled batch.",
+    paper="Ho & Salimans 2022; Pearce et al. 2023 (the authors' baseline, HenryWJL/fgo fgo/policy/cfg_dp3.py)"))
+register_method(MethodInfo(
+    "freqpolicy", "fgo_studio.policies.freqpolicy:FreqPolicy", "FreqPolicy", (230, 140, 20),
+    settings="fgo_studio.methods.freqpolicy:FreqPolicySettings",
+    description="FreqPolicy on the DP3 encoder: a masked transformer and a per-token diffusion head fill the chunk over DCT cut-offs 0, 5, 10, 16.",
+    paper="Zhong, Liu et al. 2025, FreqPolicy (the authors' baseline, HenryWJL/fgo fgo/policy/freq_policy.py)"))

@@ -39,6 +39,8 @@ class DenoiseStep:
     """(B, N, Da) predicted clean chunk x̂_0 at this step."""
     evaluated: tuple[str, ...] = ()
     """Branches the sampler itself needed ('base', 'fine'); others were computed only for display."""
+    extras: dict[str, np.ndarray] = field(default_factory=dict)
+    """Method-specific arrays of this step (e.g. a token mask ``(N,)``); empty for DP3 and FGO."""
 
 
 @dataclass(frozen=True)
@@ -46,9 +48,10 @@ class DenoiseTrace:
     """The whole reverse process of one ``predict_action`` call."""
 
     policy: str
-    """'dp3' or 'fgo'."""
+    """Registered method name (``fgo_studio.registry``)."""
     horizon: int
     f_base: int
+    """FGO's base cut-off; for other methods the cut-off their display-only base view uses."""
     initial_noise: np.ndarray
     """(B, N, Da) x_T, the same for DP3 and FGO given the same seed."""
     steps: list[DenoiseStep] = field(default_factory=list)
@@ -56,6 +59,8 @@ class DenoiseTrace:
     """(B, N, Da) x_0 in normalised units."""
     final_action: np.ndarray | None = None
     """(B, N, Da) x_0 in action units."""
+    branch_labels: tuple[str, str] = ("base", "fine")
+    """Names of ``output_base`` / ``output_fine`` for this method (its registry entry's ``branch_labels``)."""
 
     @property
     def timesteps(self) -> list[int]:

@@ -36,8 +36,9 @@ class MLPHeadPolicy(DP3Policy):
     """DP3 with an MLP head: the only thing it changes is :meth:`build_noise_network`."""
 
     def build_noise_network(self, cfg: PolicyConfig, global_cond_dim: int) -> nn.Module:
-        return MLPHead(cfg.horizon, cfg.action_dim, global_cond_dim)
+        return MLPHead(cfg.horizon, cfg.action_dim, global_cond_dim, width=cfg.settings.width)
 
 
 EXAMPLE = MethodInfo("mlp_head", "tests._example_method:MLPHeadPolicy", "MLP head", (0, 150, 80),
+                     settings="tests._example_method_settings:MLPHeadSettings",
                      description="Example method of docs/extending.md: DP3 with an MLP noise head.")

@@ -58,8 +58,8 @@ def test_smoothness_experiment_smoke(tmp_path):
     from fgo_studio.checkpoint import load_checkpoint
 
     trained = load_checkpoint(ev["fgo_p_base0"]["checkpoints"][0]["checkpoint"]).config
-    assert trained.policy == "fgo" and trained.guidance.p_base == 0.0
-    assert load_checkpoint(ev["fgo"]["checkpoints"][0]["checkpoint"]).config.guidance.p_base == 0.2
+    assert trained.policy == "fgo" and trained.settings.p_base == 0.0
+    assert load_checkpoint(ev["fgo"]["checkpoints"][0]["checkpoint"]).config.settings.p_base == 0.2
     assert set(abl["val_loss"]) == {"DP3", "FGO", "FGO_P_BASE0"}
 
 

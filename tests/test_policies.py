@@ -78,7 +78,7 @@ def _naive_fgo(policy, obs, noise):
     cond = policy.encode_obs(obs)
     x = noise.clone()
     b = x.shape[0]
-    for t, f_t, w in guidance_schedule([int(t) for t in sched.timesteps], cfg.guidance, cfg.horizon):
+    for t, f_t, w in guidance_schedule([int(t) for t in sched.timesteps], cfg.settings, cfg.horizon):
         tt = torch.full((b,), t, dtype=torch.long)
         e_base = policy.unet(low_pass(x, 3), tt, cond, torch.full((b,), 3))
         e_fine = policy.unet(low_pass(x, f_t), tt, cond, torch.full((b,), f_t))
@@ -92,7 +92,7 @@ def test_batched_step_equals_naive_two_pass():
     noise = torch.randn(3, 16, 4, generator=torch.Generator().manual_seed(1))
     results = {}
     for mode in ("batched", "sequential"):
-        policy = tiny_policy("fgo", guidance=FrequencyGuidance(branch_mode=mode)).eval()
+        policy = tiny_policy("fgo", settings=FrequencyGuidance(branch_mode=mode)).eval()
         results[mode] = policy.predict_action(obs, initial_noise=noise).action_pred
     naive = _naive_fgo(policy, obs, noise)
     torch.testing.assert_close(results["batched"], naive, atol=1e-5, rtol=0)
@@ -102,8 +102,8 @@ def test_batched_step_equals_naive_two_pass():
 @pytest.mark.parametrize("name,k,evals", [("dp3", 10, 10), ("fgo", 10, 18), ("fgo", 4, 6), ("dp3", 7, 7)])
 def test_first_call_runs_exactly_k_steps(name, k, evals):
     # a fixed branch mode: 'auto' would add its timing trials to the count on its first call
-    policy = tiny_policy(name, scheduler=NoiseSchedulerConfig(num_inference_steps=k),
-                         guidance=FrequencyGuidance(branch_mode="batched")).eval()
+    fixed = {"settings": FrequencyGuidance(branch_mode="batched")} if name == "fgo" else {}
+    policy = tiny_policy(name, scheduler=NoiseSchedulerConfig(num_inference_steps=k), **fixed).eval()
     calls = []
     policy.unet.register_forward_hook(lambda m, i, o: calls.append(i[0].shape[0]))
     out = policy.predict_action(tiny_obs(1), trace=False)
@@ -148,7 +148,7 @@ def test_unset_normaliser_raises():
 
 def test_invalid_configs_name_the_value():
     with pytest.raises(ValueError, match="f_base must be <= horizon"):
-        tiny_config(guidance=FrequencyGuidance(f_base=17))
+        tiny_config(settings=FrequencyGuidance(f_base=17))
     with pytest.raises(ValueError, match=r"p_base must be in \[0, 1\], got self.p_base=1.5"):
         FrequencyGuidance(p_base=1.5)
     with pytest.raises(ValueError, match="n_action_steps"):
@@ -224,7 +224,7 @@ def test_auto_mode_measures_with_trials_and_margin_then_rechecks_once(monkeypatc
 @torch.no_grad()
 def test_batched_pass_runs_small_batches_without_onednn_and_restores_it():
     """The batch-2 pass takes PyTorch's native convolution (as batch 1 does) and the same values."""
-    policy = tiny_policy("fgo", guidance=FrequencyGuidance(branch_mode="batched")).eval()
+    policy = tiny_policy("fgo", settings=FrequencyGuidance(branch_mode="batched")).eval()
     seen = []
     policy.unet.register_forward_hook(lambda m, i, o: seen.append((i[0].shape[0], torch.backends.mkldnn.enabled)))
     noise = torch.randn(1, 16, 4, generator=torch.Generator().manual_seed(2))
@@ -265,7 +265,7 @@ def test_sampling_folds_the_convolutions_of_both_policies_and_keeps_the_values(m
     calls = []
     real = unet_mod.folded_conv1d
     monkeypatch.setattr(unet_mod, "folded_conv1d", lambda x, *a: calls.append(x.shape[0]) or real(x, *a))
-    policy = tiny_policy("fgo", guidance=FrequencyGuidance(branch_mode="batched")).eval()
+    policy = tiny_policy("fgo", settings=FrequencyGuidance(branch_mode="batched")).eval()
     noise = torch.randn(1, 16, 4, generator=torch.Generator().manual_seed(3))
     with torch.no_grad():
         out = policy.predict_action(tiny_obs(1), initial_noise=noise).action_pred

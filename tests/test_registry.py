@@ -29,11 +29,13 @@ def example():
 
 def test_registry_is_torch_free_and_lists_the_builtin_methods():
     code = ("import sys; from fgo_studio import registry; import trainers.train.config; "
-            "print(registry.method_names(), 'torch' in sys.modules)")
+            "from fgo_studio.methods import default_settings; "
+            "[default_settings(m) for m in registry.method_names()]; "
+            "print(registry.method_names()[:2], 'torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "('dp3', 'fgo') False"
+    assert out.strip() == "('dp3', 'fgo') False"  # the built-ins first; every method's settings load torch-free
     assert registry.get_method("fgo").uses_cutoff and not registry.get_method("dp3").uses_cutoff
-    assert registry.methods_with(uses_cutoff=True) == ("fgo",)
+    assert "fgo" in registry.methods_with(uses_cutoff=True) and "dp3" not in registry.methods_with(uses_cutoff=True)
     assert registry.method_label("fgo") == "FGO" and registry.method_label("old_name") == "OLD_NAME"
 
 
@@ -60,10 +62,13 @@ def test_example_method_trains_through_the_cli_and_its_checkpoint_loads(example,
     data = make_synthetic_store(tmp_path / "ds.zarr", n_episodes=3, T=24, seed=0)
     out = tmp_path / "run"
     rc = main(["train", "--policy", example, "--dataset", str(data), "--out", str(out), "--steps", "3", "--batch-size", "4",
-               "--num-inference-steps", "2", "--val-every", "0", "--ckpt-every", "3", "--device", "cpu", "--threads", "1"])
+               "--num-inference-steps", "2", "--val-every", "0", "--ckpt-every", "3", "--device", "cpu", "--threads", "1",
+               "--settings", "width=24"])
     assert rc == 0
     ck = load_checkpoint(out / "checkpoints" / "latest.pt")
     assert ck.config.policy == example and isinstance(ck.policy, MLPHeadPolicy) and isinstance(ck.policy.unet, MLPHead)
+    # its own settings reached the network through the CLI and came back from the checkpoint
+    assert ck.config.settings.width == 24 and ck.policy.unet.net[0].out_features == 24
     obs = {k: torch.zeros((1, 2, *s)) for k, s in ck.config.obs_shape_dict.items()}
     act = ck.policy.eval().predict_action(obs, generator=torch.Generator().manual_seed(0)).action
     assert act.shape == (1, 8, 10) and torch.isfinite(act).all()
@@ -99,7 +104,8 @@ def test_example_method_is_in_the_train_form(example, tmp_path):
 
     app = StudioApp(host="127.0.0.1", port=0, verbose=False, workspace=tmp_path / "ws", panels=[TrainPanel])
     try:
-        assert tuple(app.ctx.panel(TrainPanel).f_policy.options) == ("dp3", "fgo", "mlp_head")
+        assert tuple(app.ctx.panel(TrainPanel).f_policy.options) == registry.method_names()
+        assert tuple(app.ctx.panel(TrainPanel).f_policy.options)[-1] == "mlp_head"
     finally:
         app.close()
 

@@ -11,9 +11,9 @@ SHAPES = {"agent_pos": (16,)}
 
 def test_overrides_reach_the_policy_config_and_defaults_stay():
     cfg = TrainConfig(dataset="d.zarr", policy="fgo", f_base=5, p_base=0.0, kfc_beta=1.0, guidance_schedule="cosine")
-    g = build_policy_config(cfg, SHAPES, 10).guidance
+    g = build_policy_config(cfg, SHAPES, 10).settings
     assert (g.f_base, g.p_base, g.kfc_beta, g.schedule) == (5, 0.0, 1.0, "cosine")
-    d = build_policy_config(TrainConfig(dataset="d.zarr", policy="fgo"), SHAPES, 10).guidance
+    d = build_policy_config(TrainConfig(dataset="d.zarr", policy="fgo"), SHAPES, 10).settings
     assert (d.f_base, d.p_base, d.kfc_beta, d.schedule) == (3, 0.2, 0.5, "linear")  # docs/method.md defaults
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg  # round trip through config.json
 

@@ -3,21 +3,27 @@
 All policies share the same network sizes and observation layout, and the variants are timed
 round-robin (one call of each in turn, the order reversed every other round), so slow drifts of
 a shared machine hit them equally. Figures are medians over ``--calls`` calls after ``--warmup``
-calls, at batch 1. ``--methods`` picks the methods (default: every registered one,
-``fgo_studio.registry``); the baseline (``registry.DEFAULT_BASELINE``) is always timed, and every
-ratio is a method against the baseline measured in the same run.
+calls, at batch 1. ``--methods`` picks the methods (default, or ``--methods all``: every
+registered one, ``fgo_studio.registry``, so a method appears here as soon as it is registered);
+the baseline (``registry.DEFAULT_BASELINE``) is always timed, and every ratio is a method against
+the baseline measured in the same run. ``--preset all`` runs cpu-small, then paper, in one process
+(one table each; the JSON line holds both under ``by_preset``). Each table ends with the ratios
+beside the paper's Table 4 (:mod:`fgo_studio.bench.paper`; "—" for a method it has no row for).
 
 Variants, per method (chosen by the method's capabilities, not its name):
-    <m>             a method without branches: one network evaluation per step (10 for 10 steps)
-    <m>_batched     ``has_branches``: base+fine as one batch-2B pass, skipping the unneeded branch
-    <m>_sequential  ``has_branches``: base and fine as two batch-B passes, skipping the unneeded branch
+    <m>             a method without a ``branch_mode`` setting, as it samples: one network
+                    evaluation per step (DP3), or its own way of running two branches (CFG: one
+                    doubled batch per step)
+    <m>_batched     ``has_branches`` with a ``branch_mode`` setting (FGO): base+fine as one
+                    batch-2B pass, skipping the unneeded branch
+    <m>_sequential  the same: base and fine as two batch-B passes, skipping the unneeded branch
     <m>_naive       ``has_branches`` and ``uses_cutoff``: both branches at every step, two passes
                     (20 evals for 10 steps), as a plain loop would
     <m>_ref,        with ``--reference`` only: the method's variant (``<m>_batched`` for one with
     <m>_batched_ref branches) with PyTorch's own convolution kernels (``DiffusionPolicy.FOLDED_CONV``
                     off), as sampling ran before changes 5 and 6 of docs/cpu.md
 
-A method with branches is compared with the baseline in the branch mode it picks by default on
+A method with branch modes is compared with the baseline in the branch mode it picks by default on
 the device ('auto': batched on CUDA; on a CPU, whichever of the two its trials measured faster,
 with a margin for batched); the output names that mode (``<m>_default_mode``) and the trial
 timings (``<m>_auto``).
@@ -45,50 +51,70 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from fgo_studio.bench import paper
 from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD, get_method, method_label, method_names
 
 
+ALL = "all"
+"""``--methods all``: every registered method (the default); ``--preset all``: both presets."""
+PRESETS = ("cpu-small", "paper")
+"""The network presets ``--preset all`` runs, in order."""
+
+
 def registered_methods() -> Any:
-    """``Literal[<every registered method>]`` for tyro, evaluated at each parse (the annotation is
-    a string), so a method registered before a command runs is one of ``--methods``' choices."""
-    return Literal[method_names()]
+    """``Literal["all", <every registered method>]`` for tyro, evaluated at each parse (the
+    annotation is a string), so a method registered before a command runs is one of ``--methods``'
+    choices."""
+    return Literal[(ALL, *method_names())]
 
 
 def bench_methods(methods: tuple[str, ...] | list[str] | None) -> tuple[str, ...]:
     """The methods a bench times, in order: the baseline first (added if missing: every ratio is
     against it), then ``methods`` (default: every registered method) without repeats. Raises
-    ``ConfigError`` for an unregistered name."""
-    names = list(method_names() if methods is None else methods)
+    ``ConfigError`` for an unregistered name; ``"all"`` among ``methods`` stands for every registered method."""
+    names = list(method_names() if methods is None or ALL in methods else methods)
     for n in names:
         get_method(n)
     get_method(DEFAULT_BASELINE)
     return tuple(dict.fromkeys([DEFAULT_BASELINE, *names]))
 
 
+def has_branch_modes(method: str) -> bool:
+    """``method`` has branches and a ``branch_mode`` setting (batched / sequential / auto, FGO's),
+    so both modes are timed; a method with branches but no such setting (CFG: always one doubled
+    batch) is timed as it samples."""
+    import dataclasses
+
+    from fgo_studio.methods import settings_class
+
+    return get_method(method).has_branches and "branch_mode" in {f.name for f in dataclasses.fields(settings_class(method))}
+
+
 def variant_names(method: str) -> tuple[str, ...]:
     """The latency variants timed for ``method`` (by capability; see the module docstring)."""
     info = get_method(method)
-    if not info.has_branches:
-        return (method,)
-    return (f"{method}_batched", f"{method}_sequential") + ((f"{method}_naive",) if info.uses_cutoff else ())
+    naive = (f"{method}_naive",) if info.has_branches and info.uses_cutoff else ()
+    if not has_branch_modes(method):
+        return (method, *naive)
+    return (f"{method}_batched", f"{method}_sequential", *naive)
 
 
 def reference_variant(method: str) -> str:
     """The ``--reference`` variant of ``method``: its batched (or only) variant on PyTorch's kernels."""
-    return f"{method}_batched_ref" if get_method(method).has_branches else f"{method}_ref"
+    return f"{method}_batched_ref" if has_branch_modes(method) else f"{method}_ref"
 
 
 @dataclass(frozen=True)
 class BenchSamplingConfig:
     """Sampling latency and training step of every registered method against the baseline."""
 
-    preset: Literal["paper", "cpu-small"] = "cpu-small"
-    """Network sizes of all policies."""
+    preset: Literal["paper", "cpu-small", "all"] = "cpu-small"
+    """Network sizes of all policies; ``all`` runs cpu-small, then paper, in one process."""
     device: Literal["cpu", "cuda"] = "cpu"
     obs: Literal["pointcloud", "lowdim"] = "pointcloud"
     """pointcloud: two 512-point clouds + 16-D proprioception (Lift); lowdim: 16-D + 10-D state."""
     methods: tuple[registered_methods(), ...] = field(default_factory=method_names)
-    """Methods to time (default: every registered method); the baseline is always timed."""
+    """Methods to time (default, or ``all``: every registered method); the baseline is always timed."""
     calls: int = 20
     """Timed calls per variant (after warm-up)."""
     warmup: int = 2
@@ -141,7 +167,7 @@ def run(cfg: BenchSamplingConfig) -> dict:
     import numpy as np
     import torch
 
-    from fgo_studio.config import FrequencyGuidance, make_policy_config
+    from fgo_studio.config import make_policy_config
     from fgo_studio.errors import ConfigError
     from fgo_studio.frequency import low_pass
     from fgo_studio.networks.conditional_unet1d import batch_folded_conv
@@ -157,6 +183,7 @@ def run(cfg: BenchSamplingConfig) -> dict:
     methods = bench_methods(cfg.methods)
     base = DEFAULT_BASELINE
     info = {m: get_method(m) for m in methods}
+    modes = {m: has_branch_modes(m) for m in methods}
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     dev = torch.device(cfg.device)
@@ -165,7 +192,7 @@ def run(cfg: BenchSamplingConfig) -> dict:
     stats.update({k: {"min": -np.ones(s[-1]), "max": np.ones(s[-1])} for k, s in shapes.items()})
 
     def build(name: str, mode: str = "auto"):
-        pc = make_policy_config(name, shapes, 10, preset=cfg.preset, guidance=FrequencyGuidance(branch_mode=mode))
+        pc = make_policy_config(name, shapes, 10, preset=cfg.preset, settings=_with_branch_mode(name, cfg.preset, mode))
         torch.manual_seed(0)
         p = make_policy(pc).to(dev)
         p.set_normalizer_stats(stats)
@@ -185,13 +212,13 @@ def run(cfg: BenchSamplingConfig) -> dict:
         @torch.no_grad()
         def fn() -> torch.Tensor:
             pc = p.cfg
-            fb = pc.guidance.f_base
+            fb = pc.settings.f_base
             sched = p._sample_scheduler
             sched.set_timesteps(pc.scheduler.num_inference_steps, device=dev)
             cond = p.encode_obs(obs)
             x = torch.randn((1, pc.horizon, pc.action_dim), generator=g, device=dev)
             with batch_folded_conv(p._folds(1)):
-                for t, f_t, w in guidance_schedule([int(t) for t in sched.timesteps], pc.guidance, pc.horizon):
+                for t, f_t, w in guidance_schedule([int(t) for t in sched.timesteps], pc.settings, pc.horizon):
                     tt = torch.tensor([t], device=dev)
                     e_b = p.unet(low_pass(x, fb), tt, cond, torch.tensor([fb], device=dev))
                     e_f = p.unet(low_pass(x, f_t), tt, cond, torch.tensor([f_t], device=dev))
@@ -212,20 +239,22 @@ def run(cfg: BenchSamplingConfig) -> dict:
         variants[variant], variant_method[variant] = fn, method
 
     for m in methods:
-        if info[m].has_branches:
+        if modes[m]:
             pb, ps = build(m, "batched"), build(m, "sequential")
             ps.load_state_dict(pb.state_dict())
             add(f"{m}_batched", m, predict(pb))
             add(f"{m}_sequential", m, predict(ps))
+            policies[m] = pb
             if info[m].uses_cutoff:
                 add(f"{m}_naive", m, naive(ps))
-            policies[m] = pb
         else:
             policies[m] = build(m)
             add(m, m, predict(policies[m]))
+            if info[m].has_branches and info[m].uses_cutoff:
+                add(f"{m}_naive", m, naive(policies[m]))
     if cfg.reference:
         for m in methods:
-            pr = build(m, "batched" if info[m].has_branches else "auto")
+            pr = build(m, "batched" if modes[m] else "auto")
             pr.load_state_dict(policies[m].state_dict())
             pr.FOLDED_CONV = False
             add(reference_variant(m), m, predict(pr))
@@ -246,7 +275,7 @@ def run(cfg: BenchSamplingConfig) -> dict:
     default_variant: dict[str, str] = {}
     auto_reports: dict[str, Any] = {}
     for m in methods:
-        if info[m].has_branches:
+        if modes[m]:
             auto = build(m)
             auto.predict_action(obs, generator=g)  # lets 'auto' measure and choose on this device
             mode = auto.branch_mode(1) if hasattr(auto, "branch_mode") else "batched"
@@ -263,13 +292,13 @@ def run(cfg: BenchSamplingConfig) -> dict:
             continue
         pc = policies[m].cfg
         x = torch.randn((1, pc.horizon, pc.action_dim), device=dev)
-        plan = guidance_schedule(list(range(90, -1, -10)), pc.guidance, pc.horizon)
+        plan = guidance_schedule(list(range(90, -1, -10)), pc.settings, pc.horizon)
         op_times = []
         for _ in range(cfg.calls):
             sync()
             t0 = time.perf_counter()
             for _, f_t, _ in plan:
-                low_pass(x, pc.guidance.f_base)
+                low_pass(x, pc.settings.f_base)
                 low_pass(x, f_t)
             sync()
             op_times.append(time.perf_counter() - t0)
@@ -327,7 +356,7 @@ def run(cfg: BenchSamplingConfig) -> dict:
     # The flat keys of earlier versions (e.g. fgo_default_mode, fgo_auto, fgo_over_dp3_sampling,
     # fgo_batched_over_dp3, fgo_naive_over_dp3), derived from the entries above.
     for m in methods:
-        if info[m].has_branches:
+        if modes[m]:
             out[f"{m}_default_mode"] = default_variant[m]
             out[f"{m}_auto"] = auto_reports[m]
     for m in methods:
@@ -368,7 +397,25 @@ def run(cfg: BenchSamplingConfig) -> dict:
     })
     for m, q in ratio_q.items():
         out[f"{m}_over_{base}_train_step"] = round(q[1], 4)
+    out["paper_table4"] = {"source": paper.SOURCE, "inference_ms": paper.paper_entries(methods, "inference_ms"),
+                           "train_gpu_h": paper.paper_entries(methods, "train_gpu_h")}
     return out
+
+
+def run_presets(cfg: BenchSamplingConfig) -> dict:
+    """:func:`run` at ``cfg.preset``, or at every preset of :data:`PRESETS` in turn for ``--preset all``
+    (then ``{"benchmark": "sampling", "presets": [...], "by_preset": {preset: run's dict}}``)."""
+    import dataclasses
+
+    if cfg.preset != ALL:
+        return run(cfg)
+    by = {p: run(dataclasses.replace(cfg, preset=p)) for p in PRESETS}
+    first = by[PRESETS[0]]
+    return {"benchmark": "sampling", "presets": list(PRESETS), "methods": first["methods"], "baseline": first["baseline"],
+            "device": first["device"], "by_preset": by,
+            "ratio_vs_baseline": {p: r["ratio_vs_baseline"] for p, r in by.items()},
+            "train_step_ratio_vs_baseline": {p: r["train_step_ratio_vs_baseline"] for p, r in by.items()},
+            "paper_table4": first["paper_table4"]}
 
 
 def format_table(r: dict) -> str:
@@ -412,15 +459,30 @@ def format_table(r: dict) -> str:
             cq, cci = r["train_step_cpu_ratio_p25_p75"][m], r["train_step_cpu_ratio_ci95"][m]
             lines.append(f"  {method_label(m)}/{bl} in CPU time = {r['train_step_cpu_ratio_vs_baseline'][m]:.3f} "
                          f"(p25–p75 {cq[0]:.3f}–{cq[1]:.3f}, 95% CI of the median {cci[0]:.3f}–{cci[1]:.3f})")
+    lines.append(paper.beside_table(r["ratio_vs_baseline"], "inference_ms", "per-chunk latency"))
+    lines.append(paper.beside_table({base: 1.0, **r["train_step_ratio_vs_baseline"]}, "train_gpu_h",
+                                    "training step (paper: training time)"))
     return "\n".join(lines)
+
+
+def _with_branch_mode(method: str, preset: str, mode: str):
+    """``method``'s settings for ``preset`` with its ``branch_mode`` set when it has one (FGO's)."""
+    import dataclasses
+
+    from fgo_studio.methods import default_settings
+
+    st = default_settings(method, preset)
+    names = {f.name for f in dataclasses.fields(st)}
+    return dataclasses.replace(st, branch_mode=mode) if "branch_mode" in names else st
 
 
 def main(argv: list[str], prog: str = "fgo-studio bench sampling") -> int:
     import tyro
 
     cfg = tyro.cli(BenchSamplingConfig, args=argv, prog=prog)
-    result = run(cfg)
-    print(format_table(result), file=sys.stderr if cfg.json else sys.stdout, flush=True)
+    result = run_presets(cfg)
+    tables = [format_table(r) for r in result["by_preset"].values()] if "by_preset" in result else [format_table(result)]
+    print("\n\n".join(tables), file=sys.stderr if cfg.json else sys.stdout, flush=True)
     if cfg.json:
         print(json.dumps(result))
     return 0

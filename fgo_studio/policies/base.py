@@ -113,6 +113,14 @@ class DiffusionPolicy(nn.Module):
             use_cutoff=self.uses_cutoff,
         )
 
+    @property
+    def branch_labels(self) -> tuple[str, str]:
+        """Names of the two branches a trace step stores (the registry entry's ``branch_labels``)."""
+        from fgo_studio.registry import METHODS
+
+        info = METHODS.get(self.cfg.policy)
+        return tuple(info.branch_labels) if info is not None else ("base", "fine")
+
     # ------------------------------------------------------------------ setup
     def set_normalizer_stats(self, stats: Mapping[str, Mapping[str, Any]]) -> None:
         """Set min/max statistics for ``action`` and every observation key."""
@@ -155,7 +163,20 @@ class DiffusionPolicy(nn.Module):
         flat = {k: self.normalizer.normalize(k, v).reshape(b * self.cfg.n_obs_steps, *v.shape[2:]) for k, v in x.items()}
         return self.encoder(flat).reshape(b, -1)
 
+    @property
+    def display_f_base(self) -> int:
+        """The base cut-off a trace shows: FGO's ``f_base``; for a method without one, FGO's default,
+        so its display-only base view ``L_{f_base}(x_t)`` lines up with FGO's."""
+        from fgo_studio.methods.fgo import FrequencyGuidance
+
+        return int(getattr(self.cfg.settings, "f_base", FrequencyGuidance.f_base))
+
     # ---------------------------------------------------------------- training
+    def _training_condition(self, cond: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+        """The global condition ``(B, C)`` the network is trained on; identity here (CFG replaces
+        some rows with its learned null condition)."""
+        return cond
+
     def _training_cutoff(self, k: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor | None:
         """Per-sample training cut-off ``(B,)``, or None for no filtering (DP3)."""
         return None
@@ -169,7 +190,7 @@ class DiffusionPolicy(nn.Module):
         """
         if "obs" not in batch or "action" not in batch:
             raise ObservationError(f"batch must have keys 'obs' and 'action', got {sorted(batch)}")
-        cond = self.encode_obs(batch["obs"])
+        cond = self._training_condition(self.encode_obs(batch["obs"]), generator)
         action = torch.as_tensor(batch["action"], device=self.device).float()
         want = (cond.shape[0], self.cfg.horizon, self.cfg.action_dim)
         if tuple(action.shape) != want:
@@ -238,7 +259,8 @@ class DiffusionPolicy(nn.Module):
             sched.set_timesteps(self.cfg.scheduler.num_inference_steps, device=self.device)
             timesteps = [int(t) for t in sched.timesteps]
             plan = self._step_schedule(timesteps)
-            record = DenoiseTrace(self.cfg.policy, self.cfg.horizon, self.cfg.guidance.f_base, x.cpu().numpy().copy()) if trace else None
+            record = DenoiseTrace(self.cfg.policy, self.cfg.horizon, self.display_f_base, x.cpu().numpy().copy(),
+                                  branch_labels=self.branch_labels) if trace else None
             for i, (t, f_t, w_t) in enumerate(plan):
                 t_t = torch.tensor([t], device=self.device, dtype=torch.long)
                 out, fields = self._denoise_output(x, t_t, cond, f_t, w_t, trace)

@@ -24,6 +24,6 @@ class DP3Policy(DiffusionPolicy):
         o = to_numpy(out)
         return out, dict(
             cutoff=cutoff, weight=weight,
-            sample_base=to_numpy(low_pass(x_t, self.cfg.guidance.f_base)), sample_fine=to_numpy(x_t),
+            sample_base=to_numpy(low_pass(x_t, self.display_f_base)), sample_fine=to_numpy(x_t),
             output_base=o, output_fine=o, evaluated=("fine",),
         )

@@ -64,10 +64,10 @@ class FGOPolicy(DiffusionPolicy):
     as a batch of 4 and about twice a batch of 1. On the native path a batch of 2 costs little
     more than a batch of 1."""
     def _training_cutoff(self, k: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-        return sample_kfc_cutoffs(k, self.cfg.guidance, self.cfg.horizon, self.cfg.scheduler.num_train_timesteps, generator)
+        return sample_kfc_cutoffs(k, self.cfg.settings, self.cfg.horizon, self.cfg.scheduler.num_train_timesteps, generator)
 
     def _step_schedule(self, timesteps: list[int]) -> list[tuple[int, int, float]]:
-        return guidance_schedule(timesteps, self.cfg.guidance, self.cfg.horizon)
+        return guidance_schedule(timesteps, self.cfg.settings, self.cfg.horizon)
 
     def _auto_key(self, batch: int) -> tuple:
         return (self.device.type, self.n_parameters(), batch, torch.get_num_threads())
@@ -77,7 +77,7 @@ class FGOPolicy(DiffusionPolicy):
 
         Returns 'auto' while the CPU choice for ``batch`` has not been measured yet.
         """
-        mode = self.cfg.guidance.branch_mode
+        mode = self.cfg.settings.branch_mode
         if mode != "auto":
             return mode
         if self.device.type == "cuda":
@@ -130,7 +130,7 @@ class FGOPolicy(DiffusionPolicy):
         if len(branches) == 1:
             return [self._model(x, t, cond, f) for x, f in branches]
         mode = self.branch_mode(cond.shape[0])
-        if self.cfg.guidance.branch_mode == "auto" and self.device.type != "cuda":
+        if self.cfg.settings.branch_mode == "auto" and self.device.type != "cuda":
             mode = self._auto_mode(branches, t, cond)
         if mode == "sequential":
             return [self._model(x, t, cond, f) for x, f in branches]
@@ -139,7 +139,7 @@ class FGOPolicy(DiffusionPolicy):
     def _denoise_output(
         self, x_t: torch.Tensor, t: torch.Tensor, cond: torch.Tensor, cutoff: int, weight: float, trace: bool
     ) -> tuple[torch.Tensor, dict[str, Any]]:
-        f_base = self.cfg.guidance.f_base
+        f_base = self.cfg.settings.f_base
         x_base = low_pass(x_t, f_base)
         x_fine = low_pass(x_t, cutoff)
         if weight == 0.0 or cutoff == f_base:

@@ -105,7 +105,7 @@ class EvalConfig:
     (the fine branch over the full band: FGO's network sampled like DP3)."""
 
     def sampling_overrides(self) -> dict[str, Any]:
-        """The FrequencyGuidance fields this evaluation overrides at sampling (``{}`` when none)."""
+        """The cut-off settings (FGO's ``FrequencyGuidance`` fields) this evaluation overrides at sampling (``{}`` when none)."""
         d = {"schedule": self.sample_schedule, "constant_weight": self.sample_weight, "f_base": self.sample_f_base}
         return {k: v for k, v in d.items() if v is not None}
 
@@ -138,7 +138,7 @@ class EvalConfig:
 
 
 def apply_sampling_overrides(loaded: list, over: dict[str, Any]) -> None:
-    """Replace the guidance of every loaded policy with ``over`` applied (sampling ablations); each
+    """Replace the settings of every loaded policy with ``over`` applied (sampling ablations); each
     must be of a method with ``uses_cutoff`` (FGO)."""
     from fgo_studio.registry import get_method, methods_with
 
@@ -150,7 +150,11 @@ def apply_sampling_overrides(loaded: list, over: dict[str, Any]) -> None:
         if over.get("f_base", 0) > ck.config.horizon:
             raise ConfigError(f"sample_f_base must be <= the checkpoint's horizon {ck.config.horizon}, got {over['f_base']}")
         pol = ck.policy
-        pol.cfg = dataclasses.replace(pol.cfg, guidance=dataclasses.replace(pol.cfg.guidance, **over))
+        try:
+            settings = dataclasses.replace(pol.cfg.settings, **over)
+        except TypeError as e:
+            raise ConfigError(f"sampling overrides {sorted(over)} do not fit {ck.config.policy!r}'s settings: {e}") from e
+        pol.cfg = dataclasses.replace(pol.cfg, settings=settings)
 
 
 def run_config_of(checkpoint: str | os.PathLike) -> dict[str, Any]:

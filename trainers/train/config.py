@@ -77,6 +77,9 @@ class TrainConfig:
     """Override the number of DDIM inference steps (default 10)."""
     obs_keys: tuple[str, ...] | None = None
     """Explicit observation keys (overrides --obs)."""
+    settings: tuple[str, ...] = ()
+    """The method's own settings as NAME=VALUE pairs (fgo_studio.methods; e.g. guidance_weight=1.5). Unknown names
+    are refused with the method's list."""
     f_base: int | None = None
     """FGO: override the base cut-off f_base in DCT coefficients (default 3; 0 <= f_base <= horizon)."""
     p_base: float | None = None
@@ -87,19 +90,34 @@ class TrainConfig:
     """FGO: override the sampling schedule of f_t and ω_t (default linear)."""
 
     def guidance_overrides(self) -> dict:
-        """The FrequencyGuidance fields this config overrides (``{}`` when none)."""
+        """The FGO shorthand flags given (``--f-base`` ...), as settings fields (``{}`` when none)."""
         d = {"f_base": self.f_base, "p_base": self.p_base, "kfc_beta": self.kfc_beta, "schedule": self.guidance_schedule}
         return {k: v for k, v in d.items() if v is not None}
 
+    def method_settings(self) -> Any:
+        """The method's settings: its defaults for the preset, then the shorthand flags its settings
+        have (the FGO flags are ignored by a method without those fields, as before), then ``--settings``."""
+        from fgo_studio.methods import default_settings, parse_settings
+
+        base = default_settings(self.policy, self.preset)
+        names = {f.name for f in dataclasses.fields(base)}
+        short = {k: v for k, v in self.guidance_overrides().items() if k in names}
+        if short:
+            base = dataclasses.replace(base, **short)
+        return parse_settings(self.policy, self.settings, base=base)
+
     def __post_init__(self) -> None:
-        from fgo_studio.config import FrequencyGuidance
+        from fgo_studio.methods import settings_class
+        from fgo_studio.methods.fgo import FrequencyGuidance
         from fgo_studio.registry import get_method
 
         get_method(self.policy)  # ConfigError naming the registered methods
-
-        FrequencyGuidance(**self.guidance_overrides())  # its own range checks and messages
-        if self.f_base is not None and self.f_base > self.horizon:
-            raise ConfigError(f"f_base must be <= horizon, got {self.f_base=} > {self.horizon=}")
+        object.__setattr__(self, "settings", tuple(str(s) for s in self.settings))
+        if settings_class(self.policy) is FrequencyGuidance or self.guidance_overrides():
+            FrequencyGuidance(**self.guidance_overrides())  # the shorthand flags' own range checks and messages
+        st = self.method_settings()  # ConfigError for an unknown or bad --settings pair
+        if getattr(st, "f_base", None) is not None and st.f_base > self.horizon:
+            raise ConfigError(f"f_base must be <= horizon, got {st.f_base=} > {self.horizon=}")
         if self.steps < 1:
             raise ConfigError(f"steps must be >= 1, got {self.steps=}")
         if self.batch_size < 1:

@@ -100,6 +100,7 @@ def build_policy_config(cfg: TrainConfig, obs_shapes: dict[str, tuple[int, ...]]
     pcfg = make_policy_config(
         cfg.policy, obs_shapes, action_dim, preset=cfg.preset,
         horizon=cfg.horizon, n_obs_steps=cfg.n_obs_steps, n_action_steps=cfg.n_action_steps,
+        settings=cfg.method_settings(),
     )
     if cfg.down_dims is not None:
         pcfg = dataclasses.replace(pcfg, network=dataclasses.replace(pcfg.network, down_dims=tuple(cfg.down_dims)))
@@ -107,8 +108,6 @@ def build_policy_config(cfg: TrainConfig, obs_shapes: dict[str, tuple[int, ...]]
         pcfg = dataclasses.replace(
             pcfg, scheduler=dataclasses.replace(pcfg.scheduler, num_inference_steps=cfg.num_inference_steps)
         )
-    if cfg.guidance_overrides():
-        pcfg = dataclasses.replace(pcfg, guidance=dataclasses.replace(pcfg.guidance, **cfg.guidance_overrides()))
     return pcfg
 
 

@@ -76,8 +76,34 @@ def haar_curves(t, step: int, dim: int, chunk: str = "x0_hat") -> tuple[np.ndarr
     return (np.arange(t.horizon, dtype=np.float64), *comps)
 
 
+DEFAULT_BRANCH_LABELS = ("base", "fine")
+"""The names of ``output_base`` / ``output_fine`` when neither the trace nor the registry says (FGO's)."""
+
+
+def method_branch_labels(method: str) -> tuple[str, str]:
+    """What ``method`` calls its two branches (the registry's ``branch_labels``: FGO ``("base",
+    "fine")``, CFG ``("uncond", "cond")``, ...); ``("base", "fine")`` for an unregistered name."""
+    from fgo_studio.registry import METHODS
+
+    m = METHODS.get(method)
+    return tuple(getattr(m, "branch_labels", DEFAULT_BRANCH_LABELS)) if m is not None else DEFAULT_BRANCH_LABELS
+
+
+def branch_labels(t) -> tuple[str, str]:
+    """The two branch names of a trace: its ``DenoiseTrace.branch_labels``, else its method's."""
+    labels = getattr(t.trace, "branch_labels", None)
+    return tuple(labels) if labels else method_branch_labels(trace_method(t))
+
+
+def branch_series(method: str) -> list[str]:
+    """Series names of :func:`branch_curves` for ``method``: its two branch labels and ``"blend"``."""
+    return [*method_branch_labels(method), "blend"]
+
+
 def branch_curves(t, step: int, dim: int) -> tuple[np.ndarray, ...]:
-    """``(n, base output, fine output, blend)`` of dimension ``dim`` (the network's normalised output)."""
+    """``(n, first branch's output, second branch's output, blend)`` of dimension ``dim`` (the
+    network's normalised output; the branches are ``output_base`` / ``output_fine``, named by
+    :func:`branch_labels`: FGO's base and fine, CFG's uncond and cond)."""
     s = t.trace.steps[step]
     return (np.arange(t.horizon, dtype=np.float64), s.output_base[0][:, dim].astype(np.float64),
             s.output_fine[0][:, dim].astype(np.float64), s.output[0][:, dim].astype(np.float64))
@@ -95,7 +121,7 @@ def schedule_curves(t, step: int) -> tuple[np.ndarray, ...]:
 def kfc_curve(cfg, timestep: int) -> tuple[np.ndarray, ...]:
     """``(k, f_max(k), marker)`` over training timesteps ``0..K−1``; the marker spikes at the step's ``t``."""
     K = cfg.scheduler.num_train_timesteps
-    g = cfg.guidance
+    g = cfg.settings  # a method with a cut-off (its settings carry f_base and kfc_beta)
     fmax = _kfc_bound(K, g.f_base, cfg.horizon, g.kfc_beta)
     mark = np.where(np.arange(K) == int(timestep), float(cfg.horizon), 0.0)
     return np.arange(K, dtype=np.float64), fmax, mark
@@ -112,11 +138,24 @@ def _kfc_bound(K: int, f_base: int, horizon: int, beta: float) -> np.ndarray:
     return out
 
 
-def band_markdown(horizon: int, f_base: int, f_t: int, omega: float) -> str:
-    """The nested bands ``f_base ≤ f_t ≤ N`` as one row of N cells, and the blend at ``ω_t``."""
-    cells = "".join("▓" if i < f_base else ("▒" if i < f_t else "░") for i in range(horizon))
-    return (f"`{cells}`  \n▓ base band `[0, {f_base})` ⊂ ▒ fine band `[0, {f_t})` ⊂ ░ all `[0, {horizon})`  \n"
-            f"output = (1 − ω)·base + ω·fine with ω = **{omega:.3f}**")
+def band_markdown(horizon: int, f_base: int, f_t: int, omega: float, labels: tuple[str, str] = DEFAULT_BRANCH_LABELS,
+                  evaluated: tuple[str, ...] | None = None) -> str:
+    """The branches a method blends at one step: the band each branch's input keeps (``f_base`` and
+    ``f_t`` DCT coefficients; both ``N`` for a method that does not filter, e.g. CFG), as one row of
+    N cells, and the blend ``(1 − ω)·first + ω·second`` at ``ω``. ``labels`` name the two branches;
+    ``evaluated`` (the step's ``("base", "fine")`` subset) says which the sampler needed."""
+    a, b = labels
+    if f_base >= horizon and f_t >= horizon:
+        cells = "▓" * horizon
+        bands = f"▓ {a} and {b} both see the whole band `[0, {horizon})` (they differ in what they are conditioned on)"
+    else:
+        cells = "".join("▓" if i < f_base else ("▒" if i < f_t else "░") for i in range(horizon))
+        bands = f"▓ {a} band `[0, {f_base})` ⊂ ▒ {b} band `[0, {f_t})` ⊂ ░ all `[0, {horizon})`"
+    text = f"`{cells}`  \n{bands}  \noutput = (1 − ω)·{a} + ω·{b} with ω = **{omega:.3f}**"
+    if evaluated is not None:
+        used = [lab for key, lab in (("base", a), ("fine", b)) if key in evaluated]
+        text += f"  \nevaluated at this step: {' + '.join(used) if used else 'none'}"
+    return text
 
 
 def trace_method(t) -> str:
@@ -283,7 +322,9 @@ def haar_markdown(pair, step: int, dim: int | None, nums: dict | None = None) ->
 
 
 def bands_markdown(pair, step: int) -> str:
-    """The band diagram (:func:`band_markdown`) of every entry whose method ``has_branches``."""
+    """The band diagram (:func:`band_markdown`) of every entry whose method ``has_branches``: the
+    two branches it blends at this step, named by the trace's ``branch_labels``, with the bands of
+    their inputs (``f_base``/``f_t`` for a method that ``uses_cutoff``, the whole band otherwise)."""
     from fgo_studio.registry import METHODS
 
     parts = []
@@ -292,8 +333,10 @@ def bands_markdown(pair, step: int) -> str:
         if m is None or not m.has_branches:
             continue
         s = min(step, t.n_steps - 1)
-        parts.append(f"**{md_label(t)} bands at this step**  \n"
-                     + band_markdown(t.horizon, t.f_base, int(t.cutoffs[s]), float(t.weights[s])))
+        f_base, f_t = (t.f_base, int(t.cutoffs[s])) if m.uses_cutoff else (t.horizon, t.horizon)
+        parts.append(f"**{md_label(t)}: the branches it blends at this step**  \n"
+                     + band_markdown(t.horizon, f_base, f_t, float(t.weights[s]), branch_labels(t),
+                                     tuple(t.trace.steps[s].evaluated)))
     return "  \n\n".join(parts) if parts else "No traced method blends branch outputs (no band diagram)."
 
 

@@ -29,6 +29,22 @@ from fgo_studio.errors import CheckpointError, DatasetError, ObservationError
 CHUNKS = ("x_t", "x_base", "x_fine", "x0_hat")
 """Chunk names of a reverse step, in drawing order (entity names in the .rrd)."""
 CHUNK_LABELS = {"x_t": "x_t", "x_base": "L_fbase(x_t)", "x_fine": "L_ft(x_t)", "x0_hat": "x̂0"}
+
+
+def chunk_labels(method: str) -> dict[str, str]:
+    """What the views call each chunk of ``method``'s trace: :data:`CHUNK_LABELS`, except that a
+    method with branches that does not filter (``has_branches`` without ``uses_cutoff``, e.g. CFG)
+    feeds ``x_t`` itself to both branches, so ``x_base``/``x_fine`` are named "<branch> input (x_t)"
+    after its ``branch_labels``."""
+    from fgo_studio.registry import METHODS
+
+    m = METHODS.get(method)
+    if m is None or not m.has_branches or m.uses_cutoff:
+        return dict(CHUNK_LABELS)
+    a, b = getattr(m, "branch_labels", ("base", "fine"))
+    return {**CHUNK_LABELS, "x_base": f"{a} input (x_t)", "x_fine": f"{b} input (x_t)"}
+
+
 ACTION_DIM_NAMES_10 = ("x", "y", "z", "r00", "r10", "r20", "r01", "r11", "r21", "gripper")
 """The 10-D absolute action: world position [m], first two rotation-matrix columns, gripper."""
 UNTRAINED = "untrained weights"
@@ -133,7 +149,6 @@ def _file_key(path: str | os.PathLike) -> tuple[str, float]:
 def make_untrained(policy: str, obs_shapes: Mapping[str, tuple[int, ...]], action_dim: int, stats: Mapping[str, Any],
                    preset: str = "cpu-small", seed: int = 0, like: Any = None) -> Any:
     """A freshly initialised policy (weights from ``torch.manual_seed(seed)``); ``like`` copies a config."""
-    import dataclasses
 
     import torch
 
@@ -141,7 +156,7 @@ def make_untrained(policy: str, obs_shapes: Mapping[str, tuple[int, ...]], actio
     from fgo_studio.policies import make_policy
 
     if like is not None:
-        cfg = dataclasses.replace(like, policy=policy)
+        cfg = like.with_method(policy)
     else:
         cfg = make_policy_config(policy, dict(obs_shapes), action_dim, preset=preset)
     state = torch.random.get_rng_state()
@@ -381,7 +396,7 @@ def _policy_trace(name: str, label: str, policy: Any, trace: Any, seconds: float
     return PolicyTrace(name=name, label=label, trace=trace, normalised=norm, action=act,
                        final_action=np.asarray(trace.final_action[0], np.float32),
                        final_normalised=np.asarray(trace.final_normalized[0], np.float32), seconds=seconds,
-                       n_obs_steps=cfg.n_obs_steps, n_action_steps=cfg.n_action_steps, f_base=cfg.guidance.f_base, config=cfg,
+                       n_obs_steps=cfg.n_obs_steps, n_action_steps=cfg.n_action_steps, f_base=trace.f_base, config=cfg,
                        timesteps=np.asarray(trace.timesteps, np.int64), cutoffs=np.asarray(trace.cutoffs, np.int64),
                        weights=np.asarray(trace.weights, np.float64))
 

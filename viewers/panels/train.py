@@ -25,6 +25,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from fgo_studio.methods import settings_hint
 from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD, method_names
 from viewers.studio.jobs_view import JobTrack, check_in_workspace, fmt_duration
 from viewers.panels.base import Panel
@@ -155,6 +156,11 @@ class TrainPanel(Panel):
             self.f_beta = gui.add_number("KFC β", initial_value=0.5, step=0.05, hint="FGO: KFC decay; 0 = no k-f coupling, 1 = linear bound.")
             self.f_schedule = gui.add_dropdown("Guidance schedule", options=("linear", "cosine", "constant"), initial_value="linear",
                                                hint="FGO: sampling schedule of f_t and ω_t.")
+            self.f_settings = gui.add_text("Method settings", initial_value="", hint=settings_hint(DEFAULT_METHOD))
+
+            @self.f_policy.on_update
+            def _(_event) -> None:
+                self.f_settings.hint = settings_hint(self.f_policy.value)
             self.f_nproc = gui.add_number("Processes", initial_value=1, min=1, max=64, step=1,
                                           hint="> 1 trains under torchrun with DistributedDataParallel.")
             self.f_name = gui.add_text("Job name", initial_value="", hint="Folder name under runs/ (empty: generated).")
@@ -220,7 +226,8 @@ class TrainPanel(Panel):
         return {"policy": self.f_policy.value, "dataset": self.f_dataset.value or "", "obs": self.f_obs.value,
                 "preset": self.f_preset.value, "steps": int(self.f_steps.value), "batch_size": int(self.f_batch.value),
                 "seed": int(self.f_seed.value), "f_base": int(self.f_fbase.value), "p_base": float(self.f_pbase.value),
-                "kfc_beta": float(self.f_beta.value), "guidance_schedule": self.f_schedule.value}
+                "kfc_beta": float(self.f_beta.value), "guidance_schedule": self.f_schedule.value,
+                "settings": tuple(self.f_settings.value.split())}
 
     def start_training(self, config: dict[str, Any], nproc: int = 1, name: str | None = None):
         """Validate ``config`` with TrainConfig's own checks and submit a train job."""
