@@ -9,7 +9,7 @@ either the old file or the new one, never half of one.
 Layout (``FORMAT``, version ``FORMAT_VERSION``)::
 
     {"format": "fgo_studio.checkpoint", "format_version": 1,
-     "config": <PolicyConfig.to_dict() as JSON text>, "policy": "dp3" | "fgo",
+     "config": <PolicyConfig.to_dict() as JSON text>, "policy": <registered method name>,
      "state_dict": {...}, "ema_state_dict": {...} | None,
      "normalizer": {key: {"min": [...], "max": [...]}},
      "versions": {"fgo_studio", "torch", "diffusers", "python"}, "extra": {...},

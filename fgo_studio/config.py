@@ -18,8 +18,19 @@ from typing import Any, Literal
 
 from fgo_studio.errors import ConfigError
 from fgo_studio.methods.fgo import FrequencyGuidance  # noqa: F401  (re-exported: its historical home)
+from fgo_studio.registry import DEFAULT_METHOD
 
 POINT_CLOUD_PREFIX = "point_cloud"
+
+
+def dataclass_from_dict(cls: type, d: dict[str, Any], what: str) -> Any:
+    """``cls(**d)`` with JSON lists as tuples; a key that is not a field of ``cls`` raises
+    ``ConfigError`` naming ``what``, the unknown keys and the known ones (configs read back from JSON)."""
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(d) - set(names))
+    if unknown:
+        raise ConfigError(f"unknown {what} {unknown}; known: {sorted(names)}")
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
 def is_point_cloud_key(key: str) -> bool:
@@ -110,8 +121,8 @@ class EMAConfig:
 class PolicyConfig:
     """Everything needed to rebuild a policy of any registered method (stored in every checkpoint)."""
 
-    policy: str = "fgo"
-    """Name of the method in :mod:`fgo_studio.registry` (``"dp3"``, ``"fgo"``, ...)."""
+    policy: str = DEFAULT_METHOD
+    """Name of the method in :mod:`fgo_studio.registry`."""
     obs_shapes: tuple[tuple[str, tuple[int, ...]], ...] = ()
     """Per-frame shape of each observation key, e.g. (("agent_pos", (9,)), ("point_cloud_frontview", (512, 3)))."""
     action_dim: int = 10
@@ -193,7 +204,7 @@ class PolicyConfig:
             sched = NoiseSchedulerConfig(**d.pop("scheduler", {}))
             ema = EMAConfig(**d.pop("ema", {}))
             obs = tuple((str(k), tuple(int(x) for x in s)) for k, s in d.pop("obs_shapes", ()))
-            method = d.get("policy", "fgo")
+            method = d.get("policy", DEFAULT_METHOD)
             get_method(method)
             raw = d.pop("settings", None)
             legacy = d.pop("guidance", None)

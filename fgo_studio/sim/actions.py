@@ -72,12 +72,6 @@ def matrix_from_axis_angle(v: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(v.reshape(-1, 3)).as_matrix().reshape(v.shape[:-1] + (3, 3))
 
 
-def matrix_from_quat_xyzw(q: np.ndarray) -> np.ndarray:
-    """Quaternions ``(..., 4)`` in x-y-z-w order to rotation matrices ``(..., 3, 3)``."""
-    q = np.asarray(q, dtype=np.float64)
-    return Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(q.shape[:-1] + (3, 3))
-
-
 def make_abs10(pos: np.ndarray, R: np.ndarray, gripper: float | np.ndarray) -> np.ndarray:
     """Pack world position ``(3,)``, rotation matrix ``(3, 3)`` and gripper into ``(10,)`` float64."""
     return np.concatenate([np.asarray(pos, np.float64), rot6d_from_matrix(R), np.atleast_1d(gripper).astype(np.float64)])

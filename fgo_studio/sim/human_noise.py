@@ -112,12 +112,9 @@ class HumanNoiseParams:
     @staticmethod
     def from_dict(d: dict[str, Any]) -> "HumanNoiseParams":
         """Inverse of :meth:`to_dict`; raises ``ConfigError`` naming unknown fields."""
-        names = {f.name for f in dataclasses.fields(HumanNoiseParams)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ConfigError(f"unknown human-noise parameters {unknown}; expected a subset of {sorted(names)}")
-        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-        return HumanNoiseParams(**kw)
+        from fgo_studio.config import dataclass_from_dict
+
+        return dataclass_from_dict(HumanNoiseParams, d, "human-noise parameters")
 
 
 class HumanNoise:

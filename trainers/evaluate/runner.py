@@ -127,14 +127,9 @@ class EvalConfig:
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> "EvalConfig":
-        fields = {f.name for f in dataclasses.fields(EvalConfig)}
-        unknown = sorted(set(d) - fields)
-        if unknown:
-            raise ConfigError(f"unknown evaluation config fields {unknown}; known: {sorted(fields)}")
-        d = dict(d)
-        if "checkpoints" in d:
-            d["checkpoints"] = tuple(d["checkpoints"])
-        return EvalConfig(**d)
+        from fgo_studio.config import dataclass_from_dict
+
+        return dataclass_from_dict(EvalConfig, d, "evaluation config fields")
 
 
 def apply_sampling_overrides(loaded: list, over: dict[str, Any]) -> None:

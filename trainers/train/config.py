@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from fgo_studio.errors import ConfigError
+from fgo_studio.registry import DEFAULT_METHOD
 
 
 def registered_methods() -> Any:
@@ -26,7 +27,7 @@ class TrainConfig:
     """Path of the zarr dataset (made by 'fgo-studio generate')."""
     out: str = "runs/train"
     """Run folder: config.json, checkpoints/, events.jsonl, eval/."""
-    policy: registered_methods() = "fgo"
+    policy: registered_methods() = DEFAULT_METHOD
     """Method to train (fgo_studio.registry)."""
     preset: Literal["cpu-small", "paper"] = "cpu-small"
     """Network size preset (fgo_studio.config.NETWORK_PRESETS)."""
@@ -145,9 +146,6 @@ class TrainConfig:
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> "TrainConfig":
-        fields = {f.name for f in dataclasses.fields(TrainConfig)}
-        unknown = sorted(set(d) - fields)
-        if unknown:
-            raise ConfigError(f"unknown training config fields {unknown}; known: {sorted(fields)}")
-        d = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-        return TrainConfig(**d)
+        from fgo_studio.config import dataclass_from_dict
+
+        return dataclass_from_dict(TrainConfig, d, "training config fields")

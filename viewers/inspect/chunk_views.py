@@ -24,11 +24,6 @@ def _chunk(x: np.ndarray) -> np.ndarray:
     return a
 
 
-def dct_coefficients(x: np.ndarray, dim: int) -> np.ndarray:
-    """(N,) orthonormal DCT-II coefficients of dimension ``dim`` of the chunk ``x`` (N, D)."""
-    return dct(_chunk(x))[:, dim]
-
-
 def dct_energy(x: np.ndarray, dim: int | None = None) -> np.ndarray:
     """(N,) energy ``c_i²`` per frequency index, of ``dim`` or summed over dimensions (``None``)."""
     c2 = dct(_chunk(x)) ** 2

@@ -83,7 +83,7 @@ class PolicySet:
     """Policies of any registered methods that can be traced side by side, in display order (the
     first is the reference the others are compared with; DP3 beside FGO by default).
 
-    ``policies`` maps an entry name (a method name such as ``"fgo"``, or the ``NAME`` of
+    ``policies`` maps an entry name (a registered method name, or the ``NAME`` of
     ``log trace --ckpt NAME=PATH``) to its policy; ``labels`` to its checkpoint path or
     ``"untrained weights"``. An entry is also an attribute: ``policies.fgo``.
     """
@@ -117,7 +117,7 @@ class PolicySet:
 
 
 PolicyPair = PolicySet
-"""The Inspect tab's DP3 and FGO (:func:`load_pair`): a :class:`PolicySet` of two."""
+"""The Inspect tab's default view (DP3 beside FGO): a :class:`PolicySet` of two."""
 
 
 def default_stats(obs_shapes: Mapping[str, tuple[int, ...]], action_dim: int, obs: Mapping[str, np.ndarray] | None = None,
@@ -224,16 +224,6 @@ def load_policies(specs: list[CheckpointSpec], *, obs_shapes: Mapping[str, tuple
             labels[name] = UNTRAINED
     key = tuple((name, _file_key(path) if path else (UNTRAINED, method or name, preset)) for name, path, method in specs)
     return PolicySet(policies, labels, key=key)
-
-
-def load_pair(dp3: str | os.PathLike | None, fgo: str | os.PathLike | None, *, obs_shapes: Mapping[str, tuple[int, ...]] | None = None,
-              action_dim: int = 10, stats: Mapping[str, Any] | None = None, preset: str = "cpu-small") -> PolicySet:
-    """The default view: the baseline method beside FGO (either may be None: untrained weights);
-    :func:`load_policies` with two entries named after their methods."""
-    from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD
-
-    return load_policies([(DEFAULT_BASELINE, dp3, DEFAULT_BASELINE), (DEFAULT_METHOD, fgo, DEFAULT_METHOD)],
-                         obs_shapes=obs_shapes, action_dim=action_dim, stats=stats, preset=preset)
 
 
 # ------------------------------------------------------------------------------ observations

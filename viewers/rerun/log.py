@@ -13,13 +13,19 @@ the thread). Entity paths and timelines are documented in ``docs/rerun.md``; the
 - ``trace/<policy>/<chunk>/<dim>``: ``Scalars`` with N series (one per chunk index), action units;
 - ``trace/<policy>/dct/<x_t|x0_hat>``: ``BarChart`` of the DCT energy per frequency (normalised units);
 - ``trace/<policy>/haar/<x_t|x0_hat>/<band>``: ``BarChart`` of Haar coefficient energy per position;
-- ``trace/<policy>/{f_t, omega_t, timestep, energy_above_f_t}``, ``trace/compare/x0_hat_distance``: ``Scalars``.
+- ``trace/<policy>/{f_t, omega_t, timestep, energy_above_f_t}``, ``trace/compare/x0_hat_distance``: ``Scalars``;
+- ``trace/<policy>/branches/<label>/<dim>`` (a method that ``has_branches``): ``Scalars`` with N
+  series, each branch's network output and ``blend`` (normalised units), ``<label>`` the trace's
+  ``branch_labels`` (FGO ``base``/``fine``, CFG ``uncond``/``cond``);
+- ``trace/<policy>/extras/<key>``: a step's method-specific ``extras`` arrays (a 1-D array as a
+  ``BarChart``, a scalar as ``Scalars``, anything else as a ``Tensor``).
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
 import uuid
 from pathlib import Path
 from typing import Any, Iterator
@@ -28,7 +34,7 @@ import numpy as np
 
 from fgo_studio.atomic import atomic_path
 from fgo_studio.errors import FGOStudioError
-from fgo_studio.registry import method_color
+from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD, method_color
 
 APPLICATION_ID = "fgo_studio"
 TRACE_TIMELINE = "denoise_step"
@@ -92,7 +98,7 @@ def _strip(chunk: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------- blueprint
-def trace_blueprint(dim_names: list[str], names: tuple[str, ...] = ("dp3", "fgo")) -> Any:
+def trace_blueprint(dim_names: list[str], names: tuple[str, ...] = (DEFAULT_BASELINE, DEFAULT_METHOD)) -> Any:
     """A default layout like the Inspect tab: paths, per-policy spectra, x̂0 per dimension,
     schedules; one column per traced entry ``names`` (the first is the reference)."""
     import rerun.blueprint as rrb
@@ -150,14 +156,61 @@ def summary_markdown(pair: Any) -> str:
     return "\n".join(lines)
 
 
+def entity_part(name: str) -> str:
+    """``name`` as one entity-path part (letters, digits, ``_`` and ``-``; anything else becomes ``_``)."""
+    return re.sub(r"[^A-Za-z0-9_\-]", "_", str(name)) or "_"
+
+
+def log_branches(rec: Any, t: Any, dim_names: list[str], idx: list[Any]) -> None:
+    """``trace/<p>/branches/<label>/<dim>`` and ``.../blend/<dim>``: each branch's output and the
+    blend per chunk index (normalised units), for a trace of a method that ``has_branches``."""
+    import rerun as rr
+
+    from viewers.inspect.plots import branch_labels
+
+    p, n = t.name, t.horizon
+    fields = dict(zip(branch_labels(t), ("output_base", "output_fine")))
+    fields["blend"] = "output"
+    for label, fld in fields.items():
+        vals = np.stack([getattr(s, fld)[0] for s in t.trace.steps]).astype(np.float64)  # (S, N, Da)
+        for d, dim in enumerate(dim_names):
+            ent = f"trace/{p}/branches/{entity_part(label)}/{dim}"
+            rec.log(ent, rr.SeriesLines(names=[f"n={i}" for i in range(n)]), static=True)
+            rec.send_columns(ent, indexes=idx, columns=rr.Scalars.columns(scalars=vals[:, :, d]).partition([n] * t.n_steps))
+
+
+def log_extras(rec: Any, t: Any) -> None:
+    """``trace/<p>/extras/<key>`` per step: the step's ``extras`` arrays, whatever the method put there."""
+    import rerun as rr
+
+    for s in t.trace.steps:
+        extras = getattr(s, "extras", None) or {}
+        if not extras:
+            continue
+        rec.set_time(TRACE_TIMELINE, sequence=int(s.index))
+        for key, value in extras.items():
+            a = np.asarray(value)
+            a = a.astype(np.float64) if a.dtype == bool else a
+            ent = f"trace/{t.name}/extras/{entity_part(key)}"
+            if a.ndim == 0:
+                rec.log(ent, rr.Scalars([float(a)]))
+            elif a.ndim == 1:
+                rec.log(ent, rr.BarChart(a))
+            else:
+                rec.log(ent, rr.Tensor(a))
+
+
 def log_policy_trace(rec: Any, t: Any, dim_names: list[str]) -> None:
     """Log one :class:`~viewers.inspect.traces.PolicyTrace` on the ``denoise_step`` timeline."""
     import rerun as rr
 
+    from fgo_studio.registry import METHODS
     from viewers.inspect.chunk_views import dct_energy, energy_above, haar_band_names, haar_energy, haar_levels
-    from viewers.inspect.traces import CHUNK_LABELS, CHUNKS
+    from viewers.inspect.traces import CHUNKS, chunk_labels
 
     p = t.name
+    method = t.config.policy if t.config is not None else p
+    labels = chunk_labels(method)
     steps = np.arange(t.n_steps)
     idx = [rr.TimeColumn(TRACE_TIMELINE, sequence=steps)]
     n = t.horizon
@@ -167,7 +220,7 @@ def log_policy_trace(rec: Any, t: Any, dim_names: list[str]) -> None:
         rec.send_columns(f"world/{p}/{c}", indexes=idx,
                          columns=rr.LineStrips3D.columns(strips=strips).partition([1] * t.n_steps))
         rec.log(f"world/{p}/{c}", rr.LineStrips3D.from_fields(colors=[COLORS[c]], radii=[0.002],
-                                                           labels=[f"{p.upper()} {CHUNK_LABELS[c]}"]), static=True)
+                                                           labels=[f"{p.upper()} {labels[c]}"]), static=True)
         for d, name in enumerate(dim_names):
             rec.log(f"trace/{p}/{c}/{name}", rr.SeriesLines(names=[f"n={i}" for i in range(n)]), static=True)
             rec.send_columns(f"trace/{p}/{c}/{name}", indexes=idx,
@@ -180,6 +233,10 @@ def log_policy_trace(rec: Any, t: Any, dim_names: list[str]) -> None:
     for name, vals in (("f_t", t.cutoffs), ("omega_t", t.weights), ("timestep", t.timesteps),
                        ("energy_above_f_t", [energy_above(t.normalised["x_t"][s], t.cutoffs[s]) for s in steps])):
         rec.send_columns(f"trace/{p}/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(vals, np.float64)))
+    info = METHODS.get(method)
+    if info is not None and info.has_branches:
+        log_branches(rec, t, dim_names, idx)
+    log_extras(rec, t)
     bands = haar_band_names(n)
     for s in steps:
         rec.set_time(TRACE_TIMELINE, sequence=int(s))
