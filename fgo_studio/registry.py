@@ -147,3 +147,12 @@ register_method(MethodInfo(
     settings="fgo_studio.methods.freqpolicy:FreqPolicySettings",
     description="FreqPolicy on the DP3 encoder: a masked transformer and a per-token diffusion head fill the chunk over DCT cut-offs 0, 5, 10, 16.",
     paper="Zhong, Liu et al. 2025, FreqPolicy (the authors' baseline, HenryWJL/fgo fgo/policy/freq_policy.py)"))
+register_method(MethodInfo(
+    "dit", "fgo_studio.policies.dit:DiTPolicy", "DiT-Policy", (117, 80, 123), settings="fgo_studio.methods.dit:DiTSettings",
+    description="DiT-Policy on the DP3 encoder: a diffusion transformer with adaLN-Zero blocks over the action tokens.",
+    paper="Dasari et al. 2025 (DiT-Policy), in the variant of Zhu, Yu et al. 2025 (unified-world-model) the authors ran, HenryWJL/fgo fgo/policy/dit_policy.py"))
+register_method(MethodInfo(
+    "acg_dit", "fgo_studio.policies.acg_dit:ACGDiTPolicy", "ACG + DiT-Policy", (115, 210, 22), has_branches=True,
+    settings="fgo_studio.methods.acg_dit:ACGSettings", branch_labels=("incoherent", "coherent"),
+    description="Action coherence guidance on DiT-Policy: x̂0 = (1 + w)·p − w·p_ic, p_ic with identity attention in blocks 4–6.",
+    paper="Park, Kim et al. 2025, Action Coherence Guidance (DAVIAN-Robotics/ACG); the authors' baseline, HenryWJL/3D-Diffusion-Policy"))

@@ -117,6 +117,12 @@ def record_main(argv: list[str], prog: str = "fgo-studio record") -> int:
             say(f"[record] WebXR page:  {source.page_url}   (on a Quest: adb reverse tcp:{source.port} tcp:{source.port}, then open http://localhost:{source.port}/)")
             if source.token:
                 say(f"[record] token: {source.token}")
+            if cfg.host in ("0.0.0.0", "::", ""):  # a wildcard is no address a headset can use
+                from recorders.net import reachable_hosts
+
+                bound = f"//[{cfg.host}]:" if ":" in cfg.host else f"//{cfg.host}:"
+                pages = [source.page_url.replace(bound, f"//{h}:", 1) for h in reachable_hosts(cfg.host)]
+                say(f"[record] from another machine open: {', '.join(pages)}")
             say("[record] hold the grip to drive the robot; trigger closes the gripper; A saves as a success, B discards")
         elif cfg.input == "keyboard":
             say("[record] key map:")

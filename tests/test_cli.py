@@ -30,8 +30,8 @@ def test_unknown_command_is_a_clear_error():
 
 
 def test_bench_sampling_prints_table_and_json():
-    r = _run("bench", "sampling", "--obs", "lowdim", "--calls", "2", "--warmup", "1", "--train-steps", "3",
-             "--train-warmup", "1", "--train-batch", "4", "--reference", "--json")
+    r = _run("bench", "sampling", "--obs", "lowdim", "--methods", "dp3", "fgo", "--calls", "2", "--warmup", "1",
+             "--train-steps", "3", "--train-warmup", "1", "--train-batch", "4", "--reference", "--json")
     assert r.returncode == 0, r.stderr
     data = json.loads(r.stdout.strip().splitlines()[-1])
     assert data["preset"] == "cpu-small" and data["obs"] == "lowdim"
@@ -103,9 +103,16 @@ def test_bench_default_methods_are_read_from_the_registry_at_parse_time(example_
     from trainers.bench import BenchTrainArgs
     from viewers.bench.viewer import BenchViewerArgs
 
+    from fgo_studio.bench.sampling import bench_methods
+    from fgo_studio.registry import method_names
+
+    assert method_names()[:2] == ("dp3", "fgo") and method_names()[-1] == example_method
     for cls in (BenchSamplingConfig, BenchTrainArgs, BenchViewerArgs):
-        assert tyro.cli(cls, args=[]).methods == ("dp3", "fgo", example_method)
+        assert tyro.cli(cls, args=[]).methods == method_names()
         assert tyro.cli(cls, args=["--methods", "fgo"]).methods == ("fgo",)
+    for cls in (BenchSamplingConfig, BenchTrainArgs):  # --methods all: every registered method, the baseline first
+        assert bench_methods(tyro.cli(cls, args=["--methods", "all"]).methods) == method_names()
+        assert tyro.cli(cls, args=["--preset", "all"]).preset == "all"
 
 
 def test_bench_viewer_trace_times_of_any_registered_method(example_method):

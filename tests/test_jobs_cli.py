@@ -86,7 +86,7 @@ def test_cancel_right_after_start_counts_as_cancelled(tmp_path):
 
 def test_bench_train_pointcloud_reference_rows():
     p = subprocess.run([sys.executable, "-m", "fgo_studio.cli", "bench", "train", "--obs", "pointcloud", "--points", "64",
-                        "--reference", "--steps", "2", "--rounds", "2", "--warmup", "1", "--batch-size", "4",
+                        "--methods", "dp3", "fgo", "--reference", "--steps", "2", "--rounds", "2", "--warmup", "1", "--batch-size", "4",
                         "--eval-episodes", "0", "--threads", "1", "--json"], capture_output=True, text=True, timeout=180)
     assert p.returncode == 0, p.stderr[-2000:]
     rec = json.loads(p.stdout.strip().splitlines()[-1])
@@ -104,6 +104,7 @@ def test_bench_train_times_every_registered_method_against_the_baseline(capsys):
 
     registry.register_method(EXAMPLE)
     try:
+        registered = list(registry.method_names())
         assert main(["--steps", "2", "--rounds", "2", "--warmup", "1", "--batch-size", "4", "--eval-episodes", "0",
                      "--no-keep-memory", "--json"], prog="fgo-studio bench train") == 0
     finally:
@@ -111,7 +112,8 @@ def test_bench_train_times_every_registered_method_against_the_baseline(capsys):
     out = capsys.readouterr().out.strip().splitlines()
     rec = json.loads(out[-1])
     ex = EXAMPLE.name
-    assert rec["methods"] == ["dp3", "fgo", ex] and rec["baseline"] == "dp3" and set(rec["step_ms"]) == set(rec["methods"])
+    assert registered[:2] == ["dp3", "fgo"] and registered[-1] == ex
+    assert rec["methods"] == registered and rec["baseline"] == "dp3" and set(rec["step_ms"]) == set(rec["methods"])
     assert rec["ratio_vs_baseline"] == {m: rec["step_ms"][m] / rec["step_ms"]["dp3"] for m in rec["methods"]}
     assert rec[f"{ex}_dp3_step_ratio"] == rec[f"{ex}_step_ms"] / rec["dp3_step_ms"] and rec[f"{ex}_samples_per_s"] > 0
     assert rec["fgo_dp3_step_ratio"] == rec["ratio_vs_baseline"]["fgo"]

@@ -109,7 +109,7 @@ def test_inspect_tab_in_the_browser(app, page, workspace, tmp_path):
         assert page.get_by_text(label, exact=True).count() >= 1, label
 
     # Save .rrd writes the shown traces
-    out = tmp_path / "saved.rrd"
+    out = workspace[0] / "traces" / "saved.rrd"  # client paths stay inside the workspace (viewers.studio.paths)
     ins.save_path.value = str(out)
     page.get_by_role("button", name="Save .rrd", exact=True).click(force=True)
     wait_until(lambda: out.exists(), what="the saved .rrd")

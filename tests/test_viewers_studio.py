@@ -175,7 +175,7 @@ def tiny_dataset(app, tmp_path_factory) -> tuple[Path, np.ndarray]:
     from fgo_studio.sim import make_expert, record_episode
 
     ep, _ = on_worker(app, lambda: record_episode(app.env, make_expert("lift"), render=False, seed=5, max_steps=25))
-    path = tmp_path_factory.mktemp("replay") / "lift_tiny.zarr"
+    path = app.ctx.data_dir / "lift_tiny.zarr"  # the Replay tab opens typed paths inside the workspace only
     with ReplayStore.create(path, {**ATTRS, "source": "scripted"}) as store:
         store.append_episode(ep)
     return path, ep["sim_state"]
@@ -242,8 +242,10 @@ def test_replay_moves_the_scene(app, page, tiny_dataset):
 
 
 @pytest.mark.slow
-def test_bad_datasets_show_an_error_and_the_server_keeps_serving(app, page, tmp_path):
+def test_bad_datasets_show_an_error_and_the_server_keeps_serving(app, page):
     replay = app.replay
+    tmp_path = app.ctx.workspace / "bad"  # typed paths stay inside the workspace (viewers.studio.paths)
+    tmp_path.mkdir(exist_ok=True)
     press(page, "Replay", role="tab")
     missing = tmp_path / "missing.zarr"
     set_input(page, replay.path_input, "Dataset", str(missing), str(missing))

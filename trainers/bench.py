@@ -7,7 +7,12 @@ load from other processes hits them alike. Reports samples/s for each, each meth
 ratio against the baseline with the range of its per-round ratios (target ≤ 1.05 for a method
 with a cut-off, ``uses_cutoff``: FGO's only training overhead is the DCT low-pass of the target
 and the cut-off embedding) and, unless ``--eval-episodes 0``, evaluation episodes per minute on
-Lift of ``registry.DEFAULT_METHOD`` (or the last method listed when it is not).
+Lift of ``registry.DEFAULT_METHOD`` (or the last method listed when it is not). ``--methods all``
+is the default (every registered method, so a method appears as soon as it is registered);
+``--preset all`` times cpu-small, then paper. The step-time ratios are printed beside the paper's
+Table 4 training times (GPU-hours of a whole run, :mod:`fgo_studio.bench.paper`): with the same
+number of steps for every method, a run's time ratio is its step-time ratio plus data loading and
+evaluation, so the two are comparable but not the same quantity.
 
 ``--obs pointcloud`` times DP3's published observation (two 512-point clouds, 16-D
 proprioception, two observation steps), where the PointNet encoder dominates the step.
@@ -28,20 +33,21 @@ from typing import Literal
 
 import tyro
 
-from fgo_studio.bench.sampling import bench_methods
+from fgo_studio.bench import paper
+from fgo_studio.bench.sampling import ALL, PRESETS, bench_methods, registered_methods
 from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD, get_method, method_label, method_names
-from trainers.train.config import registered_methods
 
 
 @dataclass(frozen=True)
 class BenchTrainArgs:
     """Measure training samples/s of every registered method, their step-time ratio against the baseline, and eval episodes/min."""
 
-    preset: Literal["cpu-small", "paper"] = "cpu-small"
+    preset: Literal["cpu-small", "paper", "all"] = "cpu-small"
+    """Network sizes; ``all`` times cpu-small, then paper, in one process (the JSON line holds both under ``by_preset``)."""
     obs: Literal["lowdim", "pointcloud"] = "lowdim"
     """lowdim: agent_pos (16) + object_state (10); pointcloud: agent_pos + two 512-point clouds."""
     methods: tuple[registered_methods(), ...] = field(default_factory=method_names)
-    """Methods to time (default: every registered method); the baseline is always timed."""
+    """Methods to time (default, or ``all``: every registered method); the baseline is always timed."""
     points: int = 512
     """Points per cloud with --obs pointcloud."""
     reference: bool = False
@@ -87,7 +93,29 @@ def _synthetic_batch(batch_size: int, horizon: int, n_obs: int, seed: int, shape
 
 
 def main(argv: list[str], prog: str) -> int:
+    import dataclasses
+
     args = tyro.cli(BenchTrainArgs, args=argv, prog=prog)
+    if args.preset != ALL:
+        rec = run(args)
+    else:
+        by = {}
+        for i, p in enumerate(PRESETS):
+            if i:
+                print()
+            by[p] = run(dataclasses.replace(args, preset=p))
+        first = by[PRESETS[0]]
+        rec = {"bench": "train", "presets": list(PRESETS), "methods": first["methods"], "baseline": first["baseline"],
+               "device": first["device"], "by_preset": by,
+               "ratio_vs_baseline": {p: r["ratio_vs_baseline"] for p, r in by.items()},
+               "paper_table4": first["paper_table4"]}
+    if args.json:
+        print(json.dumps(rec))
+    return 0
+
+
+def run(args: BenchTrainArgs) -> dict:
+    """Time one preset (``args.preset``), print its table and return the JSON record."""
     import numpy as np
     import torch
 
@@ -202,23 +230,23 @@ def main(argv: list[str], prog: str) -> int:
     if eps_per_min is not None:
         print(f"evaluation ({method_label(eval_method)}, Lift {args.obs}, {args.eval_max_steps} steps max): "
               f"{eps_per_min:.2f} episodes/min")
-    if args.json:
-        rec = {
-            "bench": "train", "preset": args.preset, "obs": args.obs, "batch_size": args.batch_size, "steps": n, "device": str(dev),
-            "threads": torch.get_num_threads(), "keep_memory": kept, "methods": list(methods), "baseline": base,
-            "rounds": args.rounds, "step_ms": step_ms, "samples_per_s": sps,
-            "ratio_vs_baseline": ratio_vs_baseline, "ratio_round_range": round_range,
-            "speedup_over_reference": speedup,
-        }
-        # The flat keys of earlier versions (dp3_step_ms, fgo_samples_per_s, fgo_dp3_step_ratio, ...).
-        for m in methods:
-            rec[f"{m}_step_ms"] = step_ms[m]
-        for m in methods:
-            rec[f"{m}_samples_per_s"] = sps[m]
-        for m in methods:
-            if m != base:
-                rec[f"{m}_{base}_step_ratio"] = step_ms[m] / step_ms[base]
-        rec.update({"eval_method": eval_method if eps_per_min is not None else None, "eval_episodes_per_min": eps_per_min,
-                    "eval_max_steps": args.eval_max_steps if eps_per_min is not None else None})
-        print(json.dumps(rec))
-    return 0
+    print(paper.beside_table(ratio_vs_baseline, "train_gpu_h", "training step (paper: training time)"))
+    rec = {
+        "bench": "train", "preset": args.preset, "obs": args.obs, "batch_size": args.batch_size, "steps": n, "device": str(dev),
+        "threads": torch.get_num_threads(), "keep_memory": kept, "methods": list(methods), "baseline": base,
+        "rounds": args.rounds, "step_ms": step_ms, "samples_per_s": sps,
+        "ratio_vs_baseline": ratio_vs_baseline, "ratio_round_range": round_range,
+        "speedup_over_reference": speedup,
+    }
+    # The flat keys of earlier versions (dp3_step_ms, fgo_samples_per_s, fgo_dp3_step_ratio, ...).
+    for m in methods:
+        rec[f"{m}_step_ms"] = step_ms[m]
+    for m in methods:
+        rec[f"{m}_samples_per_s"] = sps[m]
+    for m in methods:
+        if m != base:
+            rec[f"{m}_{base}_step_ratio"] = step_ms[m] / step_ms[base]
+    rec.update({"eval_method": eval_method if eps_per_min is not None else None, "eval_episodes_per_min": eps_per_min,
+                "eval_max_steps": args.eval_max_steps if eps_per_min is not None else None,
+                "paper_table4": {"source": paper.SOURCE, "train_gpu_h": paper.paper_entries(methods, "train_gpu_h")}})
+    return rec

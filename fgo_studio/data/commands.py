@@ -1,4 +1,4 @@
-"""CLI commands of the data layer: ``generate``, ``dataset info``, ``dataset render``,
+"""CLI commands of the data layer: ``generate``, ``dataset info``, ``dataset verify``, ``dataset render``,
 ``dataset import-robosuite``, ``dataset migrate``, ``dataset adopt``, ``dataset export-dp3`` (entry points in ``pyproject.toml``).
 
 Each is ``main(argv, prog) -> int`` with a frozen dataclass parsed by tyro; heavy modules are
@@ -53,6 +53,16 @@ class InfoConfig:
     """Dataset folder."""
     json: bool = False
     """Also print one machine-readable JSON line (the last stdout line)."""
+    check: bool = False
+    """Also read every chunk (as 'fgo-studio dataset verify' does): one line per problem, exit code 2 when any."""
+
+
+@dataclass(frozen=True)
+class VerifyConfig:
+    """Read every chunk of a dataset: present, decodable, no NaN/inf, arrays and episode_ends consistent (exit 2 on a problem)."""
+
+    path: tyro.conf.Positional[str]
+    """Dataset folder."""
 
 
 @dataclass(frozen=True)
@@ -126,11 +136,17 @@ class AdoptConfig:
     """Dataset folder."""
 
 
-def describe(path: str) -> dict:
-    """Summary of the dataset at ``path`` as a JSON-ready dict (raises ``DatasetError``)."""
+def describe(path: str, check_chunks: bool = True) -> dict:
+    """Summary of the dataset at ``path`` as a JSON-ready dict (raises ``DatasetError``).
+
+    ``check_chunks=False`` opens without refusing a missing chunk (``info --check`` lists them after).
+    """
     from fgo_studio.data.store import ReplayStore
 
-    s = ReplayStore.open(path, mode="r")
+    class _Store(ReplayStore):
+        _check_chunks = check_chunks
+
+    s = _Store.open(path, mode="r")
     lengths = s.episode_lengths
     keys = {}
     for k in s.keys():
@@ -147,9 +163,27 @@ def describe(path: str) -> dict:
     }
 
 
+def _print_report(r) -> int:
+    """Print a :class:`~fgo_studio.data.verify.VerifyReport`: one line per problem and a summary; its exit code."""
+    for line in r.problems:
+        print(f"{r.path}: {line}")
+    if r.problems:
+        print(f"{r.path}: {len(r.problems)} problem(s) found ({r.chunks} chunks read)")
+        return 2
+    print(f"{r.path}: ok ({r.n_episodes} episodes, {r.n_steps} steps, {len(r.keys)} arrays, {r.chunks} chunks read)")
+    return 0
+
+
+def verify_main(argv: list[str], prog: str) -> int:
+    cfg = tyro.cli(VerifyConfig, args=argv, prog=prog)
+    from fgo_studio.data.verify import verify_dataset
+
+    return _print_report(verify_dataset(cfg.path))
+
+
 def info_main(argv: list[str], prog: str) -> int:
     cfg = tyro.cli(InfoConfig, args=argv, prog=prog)
-    d = describe(cfg.path)
+    d = describe(cfg.path, check_chunks=not cfg.check)
     rows = [("path", d["path"]), ("format", d["format"] + (" (read-only; no simulator state)" if d["format"] == "dp3" else "")), ("task", d["task"]), ("source", d["source"]), ("noise", d["noise"]),
             ("control rate [Hz]", d["control_rate"]), ("action space", d["action_space"]),
             ("schema version", d["schema_version"]), ("episodes", d["n_episodes"]), ("steps", d["n_steps"]),
@@ -162,9 +196,15 @@ def info_main(argv: list[str], prog: str) -> int:
         print(f"{k:<32}{str(tuple(v['shape'])):<20}{v['dtype']}")
     for k, n in d["partial_keys"].items():
         print(f"{k:<32}(partial: {n} of {d['n_episodes']} episodes rendered)")
+    rc = 0
+    if cfg.check:
+        from fgo_studio.data.verify import verify_dataset
+
+        print()
+        rc = _print_report(verify_dataset(cfg.path))
     if cfg.json:
         print(json.dumps(d))
-    return 0
+    return rc
 
 
 def generate_main(argv: list[str], prog: str) -> int:

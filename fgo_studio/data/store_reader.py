@@ -60,6 +60,55 @@ def _zarr():
     return zarr
 
 
+def chunk_grid(arr, rows: int):
+    """Chunk coordinates of zarr array ``arr`` that hold its first ``rows`` rows (axis 0), in order."""
+    import itertools
+    import math
+
+    per_dim = [range(math.ceil(rows / arr.chunks[0]))] + [range(math.ceil(n / c)) for n, c in zip(arr.shape[1:], arr.chunks[1:])]
+    return itertools.product(*per_dim)
+
+
+def chunk_key(arr, coords: tuple[int, ...]) -> str:
+    """The store key of chunk ``coords`` of ``arr`` (``data/action/3.0``)."""
+    sep = getattr(arr, "_dimension_separator", None) or "."
+    return f"{arr.path}/{sep.join(map(str, coords))}" if arr.path else sep.join(map(str, coords))
+
+
+def missing_chunks(arr, rows: int) -> list[tuple[int, ...]]:
+    """Chunks of ``arr``'s first ``rows`` rows whose chunk is absent from the store.
+
+    zarr reads an absent chunk as the fill value (zeros) without a word, so committed rows must
+    never rest on one. One directory listing per array for a ``DirectoryStore`` with ``.`` keys.
+    """
+    store = arr.chunk_store
+    names = None
+    if (getattr(arr, "_dimension_separator", None) or ".") == "." and hasattr(store, "listdir"):
+        try:
+            names = set(store.listdir(arr.path))
+        except Exception:  # noqa: BLE001 - fall back to one lookup per chunk
+            names = None
+    out = []
+    for coords in chunk_grid(arr, rows):
+        key = chunk_key(arr, coords)
+        present = key.rsplit("/", 1)[-1] in names if names is not None else key in store
+        if not present:
+            out.append(tuple(coords))
+    return out
+
+
+def _refuse_missing_chunks(path: str, name: str, arr, rows: int) -> None:
+    missing = missing_chunks(arr, rows)
+    if missing:
+        c0 = arr.chunks[0]
+        first = missing[0]
+        raise DatasetError(
+            f"{path!r}: 'data/{name}' lacks {len(missing)} chunk file(s) of its {rows} committed steps (first: chunk "
+            f"{'.'.join(map(str, first))}, steps {first[0] * c0}-{min(rows, (first[0] + 1) * c0) - 1}); zarr would read them "
+            f"as zeros, so the dataset is refused. Run 'fgo-studio dataset verify {path}'"
+        )
+
+
 class StoreReader:
     """Read-side layer of :class:`~fgo_studio.data.store.ReplayStore`: the committed prefix.
 
@@ -82,6 +131,9 @@ class StoreReader:
     _partial: dict[str, int]
     _views: dict[str, _View]
     _stale_partial: list[str]
+    _check_chunks: bool = True
+    """Refuse to open when a chunk of the committed rows is absent (:func:`missing_chunks`);
+    ``dataset verify`` opens without it, to list every problem."""
 
     def refresh(self) -> None:
         """Re-read the commit record, e.g. in a viewer while a recorder appends."""
@@ -170,6 +222,12 @@ class StoreReader:
                 raise DatasetError(
                     f"'data/{name}' has {arr.shape[0]} steps but meta/episode_ends says {n_steps}; the dataset is corrupt"
                 )
+            if self._check_chunks:
+                _refuse_missing_chunks(path, name, arr, n_steps)
+        if self._check_chunks:
+            for key, covered in partial.items():  # a rendered key's covered episodes are data too
+                if covered and key in data and key not in self._stale_partial:
+                    _refuse_missing_chunks(path, key, data[key], int(ends[covered - 1]))
         self._root = root
         self._attrs = attrs
         self._n = n
@@ -228,6 +286,9 @@ class StoreReader:
                 add(name, _View(name), step, arr.dtype)
         if "action" not in keys:
             raise DatasetError(f"DP3 dataset {path!r} has no 'data/action'; found {names}")
+        if self._check_chunks:
+            for name in names:
+                _refuse_missing_chunks(path, name, data[name], n_steps)
         exported = attrs.get("fgo_studio_export", {}) if isinstance(attrs.get("fgo_studio_export"), dict) else {}
         user = {k: v for k, v in attrs.items()}
         user["task"] = DP3_TASK  # even for our own export: its keys are DP3's, not the task env's

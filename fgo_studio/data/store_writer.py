@@ -11,7 +11,9 @@ writer at a time is enforced with an ``flock`` on ``PATH/.lock``.
 
 from __future__ import annotations
 
+import errno
 import fcntl
+import itertools
 import json
 import os
 import shutil
@@ -30,9 +32,22 @@ from fgo_studio.data.schema import (
     expected_dtype,
     validate_attrs,
 )
-from fgo_studio.data.store_reader import _DP3_READ_ONLY, RECORD_ATTRS, StoreReader, _zarr
+from fgo_studio.data.store_reader import _DP3_READ_ONLY, RECORD_ATTRS, StoreReader, _zarr, chunk_key
 
 _LOCK_NAME = ".lock"
+
+def chunk_filters() -> list:
+    """zarr filters of every array a new dataset gets: a CRC-32 per chunk (numcodecs ``crc32``, checksum
+    first), so a flipped byte fails the read (``dataset verify``, any open) instead of passing as data.
+
+    Applied before the compressor (zarr v2 has no post-compression codecs), it checks the
+    decompressed bytes; a flip in the compressed bytes either breaks the decompression or changes
+    those. ``{"id": "crc32"}`` is in every numcodecs DP3's reader uses, so DP3 still opens the store.
+    """
+    from numcodecs import CRC32
+
+    return [CRC32()]
+
 
 _OWNED_ATTRS = ("schema_version", "n_episodes", "keys", "partial", "partial_info", "appending")
 """Root attributes the store writes itself; callers may not set them."""
@@ -52,12 +67,34 @@ def _refuse_foreign_layout(path: str) -> None:
             raise DatasetError(_DP3_READ_ONLY.format(path=path))
 
 
+def read_only(path: str) -> bool:
+    """Whether the folder ``path`` is read-only: not writable for this process (``os.access``), or
+    with no write permission bit set for anyone (honoured even for root, who ``os.access`` lets write)."""
+    try:
+        return not os.access(path, os.W_OK) or not (os.stat(path).st_mode & 0o222)
+    except OSError:
+        return False
+
+
+def _read_only_error(path: str) -> DatasetError:
+    return DatasetError(f"{path!r} is read-only: it opens for reading (train, log, info, verify) but cannot be appended to; "
+                        f"copy the folder to append")
+
+
 def _lock_writer(path: str) -> int:
     """Take the one-writer lock (``flock`` on ``PATH/.lock``, non-blocking); returns its fd.
 
-    Raises ``DatasetError`` when another process holds it; the fd is closed on any failure.
+    Raises ``DatasetError`` when another process holds it or the folder is read-only
+    (:func:`read_only`); the fd is closed on any failure.
     """
-    lock_fd = os.open(os.path.join(path, _LOCK_NAME), os.O_RDWR | os.O_CREAT, 0o644)
+    if read_only(path):
+        raise _read_only_error(path)
+    try:
+        lock_fd = os.open(os.path.join(path, _LOCK_NAME), os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as e:  # EROFS, EACCES: a read-only mount or folder
+        if e.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
+            raise _read_only_error(path) from None
+        raise
     try:
         fcntl.flock(lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -108,7 +145,7 @@ class StoreWriter(StoreReader):
             root = zarr.open_group(zarr.DirectoryStore(tmp), mode="w")
             root.create_group("data")
             meta = root.create_group("meta")
-            meta.zeros("episode_ends", shape=(0,), chunks=(1024,), dtype=np.int64)
+            meta.zeros("episode_ends", shape=(0,), chunks=(1024,), dtype=np.int64, filters=chunk_filters())
             root.attrs.put({**user, "schema_version": SCHEMA_VERSION, "n_episodes": 0, "keys": {}, "partial": {}})
             os.rename(tmp, path)
         except OSError as e:
@@ -130,12 +167,33 @@ class StoreWriter(StoreReader):
         self._keys = {k: dict(v) for k, v in attrs["keys"].items()}
         self._partial = {k: int(v) for k, v in attrs.get("partial", {}).items()}
 
+    def _check_rewritable(self, key: str, arr, start: int) -> None:
+        """Refuse (``DatasetError``, nothing changed) when writing from row ``start`` on would rewrite a
+        chunk that cannot be read: zarr merges new rows into the chunk holding ``start`` by reading it,
+        and a missing chunk reads as zeros, which the write would then make permanent."""
+        c0 = arr.chunks[0]
+        lo = start - start % c0
+        if lo == start:
+            return  # the write starts a fresh chunk: nothing old is rewritten
+        rows = f"steps {lo}-{start - 1}"
+        store = arr.chunk_store
+        others = [range(-(-n // c)) for n, c in zip(arr.shape[1:], arr.chunks[1:])]
+        for rest in itertools.product(*others):
+            if chunk_key(arr, (lo // c0, *rest)) not in store:
+                raise DatasetError(f"cannot append to {self.path!r}: the chunk of 'data/{key}' holding {rows} is missing and an "
+                                   f"append would rewrite it as zeros; nothing was changed. Run 'fgo-studio dataset verify {self.path}'")
+        try:
+            np.asarray(arr[lo:start])
+        except Exception as e:  # noqa: BLE001 - a truncated or garbage chunk (blosc, zlib, shape errors)
+            raise DatasetError(f"cannot append to {self.path!r}: the chunk of 'data/{key}' holding {rows} cannot be read "
+                               f"({type(e).__name__}: {e}); nothing was changed. Run 'fgo-studio dataset verify {self.path}'") from None
+
     def _create_array(self, key: str, step_shape: tuple[int, ...], dtype: np.dtype, length: int):
         data = self._root["data"]
         if key in data:
             del data[key]
         ch = chunk_steps(key, step_shape, dtype.itemsize)
-        return data.zeros(key, shape=(length, *step_shape), chunks=(ch, *step_shape), dtype=dtype)
+        return data.zeros(key, shape=(length, *step_shape), chunks=(ch, *step_shape), dtype=dtype, filters=chunk_filters())
 
     def append_episode(self, episode: Mapping[str, np.ndarray], attrs_update: Mapping[str, Any] | None = None) -> int:
         """Append one episode atomically; returns its index.
@@ -194,6 +252,9 @@ class StoreWriter(StoreReader):
                 raise DatasetError(f"key {k!r} holds NaN or inf values; refusing to store them")
         start, stop = self.n_steps, self.n_steps + T
         data = self._root["data"]
+        for k in ep:  # before anything changes: never rewrite a chunk that cannot be read
+            if k in keys:
+                self._check_rewritable(k, data[k], start)
         # Mark the tail as ours before anything grows, so a reopen after a crash may drop it.
         self._commit(appending={"n_episodes": self._n + 1, "n_steps": stop, "new_keys": sorted(set(ep) - set(keys))})
         for k, v in ep.items():
@@ -285,6 +346,7 @@ class StoreWriter(StoreReader):
         values = np.asarray(values, dtype=np.dtype(info["dtype"]))
         if values.shape != (sl.stop - sl.start, *info["shape"]):
             raise DatasetError(f"key {key!r} episode {i} needs shape {(sl.stop - sl.start, *info['shape'])}, got {values.shape}")
+        self._check_rewritable(key, self._root["data"][key], sl.start)
         self._root["data"][key][sl] = values
         keys, partial = dict(self._keys), dict(self._partial)
         pinfo = dict(self._attrs["partial_info"])

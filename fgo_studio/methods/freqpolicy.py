@@ -140,9 +140,7 @@ class FreqPolicySettings:
         return masked_counts(horizon, self.num_iter)
 
     def validate(self, cfg: "PolicyConfig") -> None:
-        """Cross-field checks: the ladder fits in the chunk; the buffer is the To frames plus c."""
+        """Cross-field check: every cut-off of the ladder fits in the chunk (``core[s] ≤ N``)."""
         core = self.ladder(cfg.horizon)
         if core[-1] > cfg.horizon:
             raise ConfigError(f"every cut-off of core must be <= horizon = {cfg.horizon}, got {core}")
-        if cfg.horizon < 1:
-            raise ConfigError(f"horizon must be >= 1, got {cfg.horizon=}")

@@ -56,7 +56,7 @@ def _robosuite_camera_step_s(spec, n: int, reflections: bool = True) -> float:
     from fgo_studio.sim.env import osc_absolute_controller_config
 
     env = suite.make(
-        spec.env_name, robots="Panda", controller_configs=osc_absolute_controller_config(),
+        spec.import_env(), robots="Panda", controller_configs=osc_absolute_controller_config(),
         has_renderer=False, has_offscreen_renderer=True, use_camera_obs=True, camera_names=list(spec.cameras),
         camera_depths=True, camera_heights=84, camera_widths=84, control_freq=int(spec.control_freq), hard_reset=False,
     )

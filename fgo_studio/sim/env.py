@@ -76,7 +76,7 @@ class SimEnv:
         self.spec = spec
         self.obs_mode = obs_mode
         self.raw = suite.make(
-            spec.env_name,
+            spec.import_env(),
             robots="Panda",
             controller_configs=osc_absolute_controller_config(),
             has_renderer=False,

@@ -29,6 +29,9 @@ class TaskSpec:
     """Registry key, e.g. ``"lift"``."""
     env_name: str
     """robosuite environment class name, e.g. ``"Lift"``."""
+    env_module: str = ""
+    """Module that defines ``env_name`` when it is one of ours (``fgo_studio.sim.envs.*``):
+    importing it registers the class with robosuite; empty for robosuite's own tasks."""
     cameras: tuple[str, ...] = ("frontview", "robot0_eye_in_hand")
     """Depth cameras whose point clouds become ``point_cloud_<camera>`` observations."""
     crop_min: tuple[float, float, float] = (-0.3, -0.3, 0.805)
@@ -80,6 +83,17 @@ class TaskSpec:
             raise ConfigError(f"camera image sizes must be >= 8 px, got {self.camera_size=} {self.camera_sizes=}")
         if self.episode_length < 1:
             raise ConfigError(f"episode_length must be >= 1, got {self.episode_length=}")
+
+    def import_env(self) -> str:
+        """Import :attr:`env_module` (if any) so ``robosuite.make`` knows :attr:`env_name`; returns it."""
+        if self.env_module:
+            import importlib
+
+            try:
+                importlib.import_module(self.env_module)
+            except ImportError as e:
+                raise ConfigError(f"task {self.name!r}: cannot import its environment module {self.env_module} ({e})") from e
+        return self.env_name
 
     @property
     def crop_box(self) -> tuple[np.ndarray, np.ndarray]:
@@ -141,6 +155,18 @@ TASKS: dict[str, TaskSpec] = {
         object_keys=("SquareNut_pos",),
         expert="fgo_studio.sim.experts.square:SquareExpert",
         demos=40,
+    ),
+    # MimicGen's Stack Three on robosuite 1.5 (docs/tasks.md). The authors' configs give Stack
+    # and Stack Three the same crop boxes, so this task keeps Stack's world box.
+    "stack_three": TaskSpec(
+        name="stack_three",
+        env_name="StackThree",
+        env_module="fgo_studio.sim.envs.stack_three",
+        n_points=512,
+        episode_length=400,
+        object_keys=("cubeA_pos", "cubeB_pos", "cubeC_pos"),
+        expert="fgo_studio.sim.experts.stack_three:StackThreeExpert",
+        demos=50,
     ),
 }
 DEFAULT_TASK = "lift"

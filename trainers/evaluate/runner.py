@@ -103,6 +103,9 @@ class EvalConfig:
     sample_f_base: int | None = None
     """FGO sampling ablation: override f_base at sampling; f_base = horizon keeps f_t = N at every step
     (the fine branch over the full band: FGO's network sampled like DP3)."""
+    batch_envs: int = 1
+    """Episodes run at once, one simulator each, their chunks sampled in one batched policy call
+    (trainers.evaluate.batched); 1 = one episode after the other. Same seeds and metrics either way."""
 
     def sampling_overrides(self) -> dict[str, Any]:
         """The cut-off settings (FGO's ``FrequencyGuidance`` fields) this evaluation overrides at sampling (``{}`` when none)."""
@@ -121,6 +124,8 @@ class EvalConfig:
             raise ConfigError(f"episodes must be >= 1, got {self.episodes=}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ConfigError(f"max_steps must be >= 1, got {self.max_steps=}")
+        if self.batch_envs < 1:
+            raise ConfigError(f"batch_envs must be >= 1, got {self.batch_envs=}")
         from trainers.evaluate.baselines import check_baseline
 
         check_baseline(self.baseline)
@@ -292,6 +297,7 @@ def run_eval(cfg: EvalConfig, cancel: Any = None, run_dir: str | os.PathLike | N
     # the clouds as the training data had them (cameras, points, image side, drop_static)
     spec = dataset_spec(task, run_cfg.get("render") if obs_mode == "pointcloud" else None)
     env = make_dataset_env(spec, obs_mode=obs_mode, model_seed=model_seed)
+    more = [make_dataset_env(spec, obs_mode=obs_mode, model_seed=model_seed) for _ in range(min(cfg.batch_envs, len(seeds)) - 1)]
     results: dict[str, Any] = {"task": task, "obs_mode": obs_mode, "model_seed": model_seed,
                                **({"drop_static": spec.drop_static} if obs_mode == "pointcloud" else {}), "baseline": cfg.baseline, "seeds": seeds,
                                "sampling_overrides": over,
@@ -311,8 +317,14 @@ def run_eval(cfg: EvalConfig, cancel: Any = None, run_dir: str | os.PathLike | N
                     log.write("eval", done[0], checkpoint=str(path), progress=done[0] / total, episode=ep)
 
             with torch.no_grad():  # a context, not set_grad_enabled: must not leak into the caller
-                eps = evaluate_policy(ck.policy, env, seeds, cfg.baseline, cfg.max_steps, progress=tick, cancel=cancel,
-                                      rollout_dir=rdir, rollout_rel=rel)
+                if more:  # several episodes at once, batched policy calls
+                    from trainers.evaluate.batched import evaluate_policy_batched
+
+                    eps = evaluate_policy_batched(ck.policy, [env, *more], seeds, cfg.baseline, cfg.max_steps, progress=tick,
+                                                  cancel=cancel, rollout_dir=rdir, rollout_rel=rel)
+                else:
+                    eps = evaluate_policy(ck.policy, env, seeds, cfg.baseline, cfg.max_steps, progress=tick, cancel=cancel,
+                                          rollout_dir=rdir, rollout_rel=rel)
             agg = aggregate(eps)
             entry = {"checkpoint": str(path), "policy": ck.config.policy, "step": ck.extra.get("step"),
                      "uses_ema": ck.uses_ema, "aggregate": agg, "episodes": eps}
@@ -324,6 +336,8 @@ def run_eval(cfg: EvalConfig, cancel: Any = None, run_dir: str | os.PathLike | N
         bar.close()
     finally:
         env.close()
+        for e in more:
+            e.close()
     write_json_atomic(cfg.out, results)
     return results
 

@@ -9,6 +9,8 @@ Layout of the committed results folder (only small JSON files, never checkpoints
         meta.json        optional: {"title", "command", "code", "machine", "notes"}, all strings
         seed_<s>/results.json
                          optional, for a --seeds run: the per-seed results (adds ATV to its table)
+      <grid-name>/       a `fgo-studio grid --publish` copy: grid.json, cells/<task>/<spec>/seed_<s>/results.json
+                         and the optional meta.json; rendered by trainers.experiments.grid_tables (docs/grid.md)
 
 Output, one file per run and an index::
 

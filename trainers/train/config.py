@@ -59,6 +59,9 @@ class TrainConfig:
     """Validation batches per validation (fixed noise seed, EMA weights)."""
     ckpt_every: int = 500
     """Steps between step_XXXXXXX.pt checkpoints (latest.pt is updated with each)."""
+    keep_checkpoints: int = 0
+    """step_XXXXXXX.pt files kept, the newest ones (the files latest.pt and best.pt name are always kept;
+    older ones are deleted after each checkpoint; trainers.train.retention); 0 = keep all."""
     log_every: int = 10
     """Steps between 'train' events."""
     eval_every: int = 0
@@ -129,7 +132,7 @@ class TrainConfig:
             raise ConfigError(f"warmup_steps must be >= 0 or None, got {self.warmup_steps=}")
         if self.grad_clip is not None and self.grad_clip <= 0:
             raise ConfigError(f"grad_clip must be > 0 or None, got {self.grad_clip=}")
-        for name in ("val_every", "ckpt_every", "log_every", "val_batches", "eval_every", "eval_episodes"):
+        for name in ("val_every", "ckpt_every", "log_every", "val_batches", "eval_every", "eval_episodes", "keep_checkpoints"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.obs not in ("auto", "lowdim", "pointcloud"):

@@ -384,6 +384,10 @@ class Trainer:
         _link_or_copy(path, self.run.latest)
         if tag_best:
             _link_or_copy(path, self.run.best)
+        if self.cfg.keep_checkpoints:
+            from trainers.train.retention import prune_checkpoints
+
+            prune_checkpoints(self.run.checkpoints, self.cfg.keep_checkpoints)
         self.log.write("checkpoint", self.step_n, path=str(path), best=tag_best)
         self.last_saved = self.step_n
         return path

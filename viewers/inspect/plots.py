@@ -64,11 +64,6 @@ def dct_bars(t, step: int, dim: int | None) -> tuple[np.ndarray, ...]:
     return x, y_xt, y_x0, below, above
 
 
-def spectrum_values(t, step: int, dim: int | None) -> dict[str, np.ndarray]:
-    """The numbers behind :func:`dct_bars`: ``{"x_t": (N,), "x0_hat": (N,)}`` DCT energy per index."""
-    return {c: dct_energy(t.normalised[c][step], dim) for c in ("x_t", "x0_hat")}
-
-
 def haar_curves(t, step: int, dim: int, chunk: str = "x0_hat") -> tuple[np.ndarray, ...]:
     """``(n, A_L, D_L, ..., D_1)``: the chunk's Haar components of ``dim`` in signal space (action
     units); they sum to the chunk's curve."""
@@ -107,15 +102,6 @@ def branch_curves(t, step: int, dim: int) -> tuple[np.ndarray, ...]:
     s = t.trace.steps[step]
     return (np.arange(t.horizon, dtype=np.float64), s.output_base[0][:, dim].astype(np.float64),
             s.output_fine[0][:, dim].astype(np.float64), s.output[0][:, dim].astype(np.float64))
-
-
-def schedule_curves(t, step: int) -> tuple[np.ndarray, ...]:
-    """``(step index, f_t, ω_t · N, marker)`` over all reverse steps; the marker spikes to N at ``step``.
-
-    ``ω_t`` is scaled by N so both share the y axis (ω = 1 at the top)."""
-    s = np.arange(t.n_steps, dtype=np.float64)
-    mark = np.where(np.arange(t.n_steps) == step, float(t.horizon), 0.0)
-    return s, t.cutoffs.astype(np.float64), t.weights * t.horizon, mark
 
 
 def kfc_curve(cfg, timestep: int) -> tuple[np.ndarray, ...]:
@@ -334,7 +320,7 @@ def bands_markdown(pair, step: int) -> str:
             continue
         s = min(step, t.n_steps - 1)
         f_base, f_t = (t.f_base, int(t.cutoffs[s])) if m.uses_cutoff else (t.horizon, t.horizon)
-        parts.append(f"**{md_label(t)}: the branches it blends at this step**  \n"
+        parts.append(f"**{md_label(t)} bands at this step** (the branches it blends)  \n"
                      + band_markdown(t.horizon, f_base, f_t, float(t.weights[s]), branch_labels(t),
                                      tuple(t.trace.steps[s].evaluated)))
     return "  \n\n".join(parts) if parts else "No traced method blends branch outputs (no band diagram)."

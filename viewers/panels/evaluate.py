@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from viewers.panels.base import PlayingPanel
+from viewers.widgets.numbers import checked_int, range_text, watch
 from viewers.widgets.path_picker import find_checkpoints
 from viewers.widgets.status import md_escape
 
@@ -35,6 +36,8 @@ BASELINES = ("none", "lowpass4", "lowpass8", "ensemble")
 REFRESH_S = 1.0
 TICKER = "evaluate-rollout"
 NO_ROLLOUT = "(none)"
+MAX_EPISODES = 1000
+"""Most evaluation episodes per checkpoint the form accepts."""
 PATH_COLOR = (40, 160, 60)
 CHUNK_COLOR = (240, 120, 20)
 
@@ -121,12 +124,15 @@ class EvaluatePanel(PlayingPanel):
             with self.ckpt_folder:
                 self.no_ckpt = gui.add_markdown("No checkpoints in the workspace yet (train first).")
             self.typed_ckpts = gui.add_text("More checkpoints", initial_value="", hint="Comma-separated .pt paths.")
-            self.episodes = gui.add_number("Episodes", initial_value=20, min=1, max=1000, step=1)
+            # no min/max: viser would clamp a typed -3 to 1 without a word (viewers.widgets.numbers)
+            self.episodes = gui.add_number("Episodes", initial_value=20, step=1, hint=f"Episodes per checkpoint, {range_text(1, MAX_EPISODES)}.")
             self.seed = gui.add_number("Seed", initial_value=0, min=0, step=1, hint="Episode i uses seed + i, for every checkpoint.")
             self.max_steps = gui.add_number("Max steps", initial_value=0, min=0, step=1, hint="0 = the task's episode length.")
             self.baseline_boxes = {b: gui.add_checkbox(f"Baseline: {b}", initial_value=b == "none") for b in BASELINES}
             self.start_button = gui.add_button("Start evaluation")
         self.add_status("")
+        watch(self.episodes, "Episodes", self.show_error, 1, MAX_EPISODES, on_ok=self._clear_field_error)
+        self._running_shown: list[str] = []
         with gui.add_folder("Results"):
             self.table = gui.add_markdown("No finished evaluations yet.")
             self.bars = gui.add_html(bars_html([]))
@@ -167,6 +173,12 @@ class EvaluatePanel(PlayingPanel):
             self._stop.wait(REFRESH_S)
 
     # --- evaluation jobs ----------------------------------------------------------------------------
+    def _clear_field_error(self) -> None:
+        """A corrected field: drop the error line it caused."""
+        if self.status is not None and self.status.last_error and self.status.last_error.startswith("Episodes "):
+            self.status.clear_error()
+            self.set_status("")
+
     def selected_checkpoints(self) -> list[str]:
         picked = [path for path, box in self._ckpt_boxes.items() if box.value]
         picked += [p.strip() for p in self.typed_ckpts.value.split(",") if p.strip()]
@@ -174,7 +186,8 @@ class EvaluatePanel(PlayingPanel):
 
     def _start_clicked(self) -> None:
         try:
-            self.start_evaluation(self.selected_checkpoints(), int(self.episodes.value), int(self.seed.value),
+            episodes = checked_int(self.episodes.value, "Episodes", 1, MAX_EPISODES)
+            self.start_evaluation(self.selected_checkpoints(), episodes, int(self.seed.value),
                                   [b for b, box in self.baseline_boxes.items() if box.value], int(self.max_steps.value) or None)
         except Exception as e:  # noqa: BLE001 - validation errors go to the status line
             self.show_error(e)
@@ -187,13 +200,10 @@ class EvaluatePanel(PlayingPanel):
 
         if not baselines:
             raise ConfigError(f"tick at least one baseline; available: {list(BASELINES)}")
-        from viewers.studio.jobs_view import check_in_workspace
+        from viewers.studio.paths import client_checkpoint
 
-        for c in checkpoints:
-            check_in_workspace(c, self.ctx.workspace, (self.ctx.options.get("dataset"),))
-        missing = [c for c in checkpoints if not Path(c).expanduser().is_file()]
-        if missing:
-            raise ConfigError(f"checkpoint files not found: {missing}; tick listed ones or type existing .pt paths")
+        # inside the workspace, relative to it or its runs/, files that look like checkpoints
+        checkpoints = [str(client_checkpoint(self.ctx.workspace, c)) for c in checkpoints]
         stamp = time.strftime("%Y%m%d-%H%M%S")
         recs = []
         for b in baselines:
@@ -243,6 +253,10 @@ class EvaluatePanel(PlayingPanel):
                 self.rollout_pick.value = current if current in options else NO_ROLLOUT
         if running and not (self.status and self.status.last_error):
             self.set_status(f"Running: {', '.join(md_escape(j) for j in running)} (progress in the Train tab's job list).")
+        elif self._running_shown and not running and self.status and self.status.content.startswith("Running:"):
+            # the jobs ended: the line says so instead of "Running: ..." forever
+            self.set_status(f"Finished: {', '.join(md_escape(j) for j in self._running_shown)} (results below).")
+        self._running_shown = running
         self.refreshes += 1
 
     def _refresh_checkpoints(self) -> None:

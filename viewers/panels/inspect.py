@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD, get_method, method_label
+from viewers.widgets.plot_scales import asinh_scale, cursor_line
 from viewers.panels.base import Panel
 from viewers.widgets.path_picker import PathPicker
 from viewers.widgets.status import md_escape
@@ -46,6 +47,11 @@ DATASET_SOURCE = "Dataset frame"
 ALL_DIMS = "all dimensions (energy sum)"
 PLAY_TICKER = "inspect-play"
 PLAY_PERIOD_S = 0.4
+PATH_THICKNESS_M = 0.006
+"""World thickness [m] of a chunk's path (x̂0's is 1.5×): visible beside the ~0.1 m wide gripper
+(issue #27 found 2–3 mm paths too thin to see at the studio's camera distance)."""
+NODE_SIZE_M = 0.022
+"""World diameter [m] of a chunk's action nodes."""
 """Seconds per reverse step while playing."""
 CACHE_SIZE = 8
 DEFAULT_ENTRIES = ((DEFAULT_BASELINE, DEFAULT_BASELINE), (DEFAULT_METHOD, DEFAULT_METHOD))
@@ -162,7 +168,7 @@ class InspectPanel(Panel):
         entry that stays). Nothing is rebuilt when neither changed."""
         from viewers.inspect import plots as ip
         from viewers.inspect.chunk_views import haar_band_names
-        from viewers.inspect.traces import CHUNK_LABELS, CHUNKS
+        from viewers.inspect.traces import CHUNKS, chunk_labels
 
         entries = tuple(entries)
         if (entries, horizon) == self._widgets_for:
@@ -185,18 +191,19 @@ class InspectPanel(Panel):
                 label, plots = ip.entry_label(name, method), self.plots[name]
                 with self.plot_tabs["Chunks"]:
                     plots["chunks"] = self._uplot(f"{label} chunk (action units)", "chunk index",
-                                                  [CHUNK_LABELS[c] for c in CHUNKS], [_css(path_color(c, i)) for c in CHUNKS])
+                                                  [chunk_labels(method)[c] for c in CHUNKS], [_css(path_color(c, i)) for c in CHUNKS])
                 with self.plot_tabs["Spectrum"]:
                     plots["dct"] = self._uplot(f"{label} DCT energy (normalised)", "frequency index",
                                                ["x_t", "x̂0", "< f_base", "≥ f_t"],
                                                ["rgb(120,120,120)", "rgb(46,160,90)", "rgba(66,135,245,0.5)", "rgba(231,76,60,0.5)"],
-                                               fills=["rgba(120,120,120,0.7)", "rgba(46,160,90,0.7)", "rgba(66,135,245,0.12)", "rgba(231,76,60,0.12)"])
+                                               fills=["rgba(120,120,120,0.7)", "rgba(46,160,90,0.7)", "rgba(66,135,245,0.12)", "rgba(231,76,60,0.12)"],
+                                               y_scale=asinh_scale(0.05))  # x̂0's DC (~11) beside bars < 1
                 with self.plot_tabs["Haar"]:
                     plots["haar"] = self._uplot(f"{label} Haar components of x̂0 (action units)", "chunk index", bands)
                 if get_method(method).has_branches:
                     with self.plot_tabs["Bands"]:
                         plots["branches"] = self._uplot(f"{label} branch outputs (normalised)", "chunk index",
-                                                        ["base", "fine", "blend"], ["rgb(66,135,245)", "rgb(245,166,35)", "rgb(20,20,20)"])
+                                                        ip.branch_series(method), ["rgb(66,135,245)", "rgb(245,166,35)", "rgb(20,20,20)"])
             with self.plot_tabs["Schedules"]:
                 series, methods = ip.schedule_series(entries), dict(entries)
                 names = [f"{ip.entry_label(n, methods[n])} {'f_t' if kind == 'f_t' else 'ω_t·N'}" for n, kind, _ in series]
@@ -210,7 +217,7 @@ class InspectPanel(Panel):
 
     # --- widgets ---------------------------------------------------------------------------------
     def _uplot(self, title: str, x_label: str, series: list[str], colors: list[str] | None = None,
-               fills: list[str] | None = None) -> Any:
+               fills: list[str] | None = None, y_scale: Any = None) -> Any:
         import viser.uplot as uplot
 
         from viewers.widgets.live_plot import PALETTE
@@ -225,7 +232,8 @@ class InspectPanel(Panel):
             ys.append(s)
         return self.server.gui.add_uplot(
             data=tuple(np.zeros(1) for _ in range(len(series) + 1)), series=(uplot.Series(label=x_label), *ys),
-            title=title, aspect=2.0, height=170, scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)},
+            title=title, aspect=2.0, height=170,
+            scales={"x": uplot.Scale(time=False, auto=True), "y": y_scale if y_scale is not None else uplot.Scale(auto=True)},
             legend=uplot.Legend(show=True))
 
     def _wire(self) -> None:
@@ -253,11 +261,13 @@ class InspectPanel(Panel):
 
     def _add_checkpoint(self, path: str | None) -> str:
         from fgo_studio.checkpoint import load_checkpoint
+        from viewers.studio.paths import client_checkpoint
         from fgo_studio.errors import CheckpointError
         from viewers.inspect.plots import entry_label, unique_entry_name
 
         if not path:
             raise CheckpointError("choose a checkpoint under Extra checkpoint (or type its path) before Add checkpoint")
+        path = str(client_checkpoint(self.ctx.workspace, path))  # inside the workspace, a checkpoint file
         method = load_checkpoint(path).config.policy
         with self._extras_lock:
             name = unique_entry_name(method, [n for n, _ in DEFAULT_ENTRIES] + [n for n, _ in self.extras])
@@ -359,11 +369,26 @@ class InspectPanel(Panel):
         label = f"sim {self.ctx.env.spec.name} seed {getattr(sim, 'seed', '?')} step {getattr(sim, 't', '?')}"
         return self.ctx.sim.submit(ins.observation_from_env, self.ctx.env, keys, to, label).result(timeout=60)
 
+    def _checked_paths(self, a: dict[str, Any]) -> dict[str, Any]:
+        """``a`` with its client-typed paths checked and resolved (:mod:`viewers.studio.paths`):
+        checkpoints and the dataset inside the workspace (relative: to it, its ``runs/`` or ``data/``)."""
+        from viewers.studio.paths import client_checkpoint, client_dataset
+
+        ws, out = self.ctx.workspace, dict(a)
+        for name, _ in DEFAULT_ENTRIES:
+            if out.get(name):
+                out[name] = str(client_checkpoint(ws, out[name]))
+        out[EXTRA] = [(n, str(client_checkpoint(ws, p))) for n, p in out.get(EXTRA) or ()]
+        if out.get("source") == "dataset" and out.get("dataset"):
+            out["dataset"] = str(client_dataset(ws, out["dataset"], (self.ctx.options.get("dataset"),)))
+        return out
+
     def compute_traces(self, a: dict[str, Any]):
         """Load, observe, trace (or take the cached traces) and show step 0 (compute worker)."""
         from viewers.inspect.traces import UNTRAINED, compute_traces
 
         t0 = time.perf_counter()
+        a = self._checked_paths(a)
         self.set_status("Loading checkpoints…")
         pair = self._pair(a)
         obs = self._observation(a, pair)
@@ -423,7 +448,9 @@ class InspectPanel(Panel):
         """Write the shown traces to ``path`` (.rrd) with the Rerun logger (compute worker)."""
         from fgo_studio.errors import FGOStudioError
         from viewers.rerun.log import write_trace_rrd
+        from viewers.studio.paths import client_output
 
+        path = client_output(self.ctx.workspace, path, ".rrd", "Save to")  # inside the workspace, a .rrd file
         if self.traces is None:
             raise FGOStudioError("compute traces first; there is nothing to save yet")
         out = write_trace_rrd(path, self.traces)
@@ -481,10 +508,10 @@ class InspectPanel(Panel):
             for c in CHUNKS:
                 col = path_color(c, i)
                 self._nodes[f"{p}/{c}/path"] = scene.add_line_segments(
-                    f"/inspect/{p}/{c}/path", np.zeros((n - 1, 2, 3), np.float32), col, thickness=0.003 if c == "x0_hat" else 0.002)
+                    f"/inspect/{p}/{c}/path", np.zeros((n - 1, 2, 3), np.float32), col, thickness=PATH_THICKNESS_M * (1.5 if c == "x0_hat" else 1.0))
                 self._nodes[f"{p}/{c}/nodes"] = scene.add_point_cloud(
                     f"/inspect/{p}/{c}/nodes", np.zeros((n, 3), np.float32), np.tile(np.asarray(col, np.uint8), (n, 1)),
-                    point_size=0.012, point_shape="circle", precision="float32")
+                    point_size=NODE_SIZE_M, point_shape="circle", precision="float32")
         self._nodes_for = want
 
     def node_positions(self, policy: str, chunk: str) -> np.ndarray:
@@ -532,10 +559,13 @@ class InspectPanel(Panel):
                     plots["haar"].data = ip.haar_curves(t, s, d)
                     if "branches" in plots:
                         plots["branches"].data = ip.branch_curves(t, s, d)
-                self.schedule_plot.data = ip.schedules_curves(tp, step)
+                sc = ip.schedules_curves(tp, step)  # its last series is the marker: a vertical cursor line instead
+                self.schedule_plot.data = cursor_line(sc[0], sc[1:-1], step, 0.0, float(tp.reference.horizon))
                 k = ip.kfc_trace(tp)
                 if k is not None:
-                    self.kfc_plot.data = ip.kfc_curve(k.config, int(k.timesteps[min(step, k.n_steps - 1)]))
+                    kc = ip.kfc_curve(k.config, int(k.timesteps[min(step, k.n_steps - 1)]))
+                    self.kfc_plot.data = cursor_line(kc[0], kc[1:-1], int(k.timesteps[min(step, k.n_steps - 1)]), 0.0,
+                                                     float(k.config.horizon))
                 self.band_md.content = ip.bands_markdown(tp, step)
                 nums = ip.step_numbers(tp, step, sd)
                 self.numbers_md.content = ip.numbers_markdown(tp, step, sd, nums)

@@ -171,9 +171,12 @@ class RecordPanel(Panel):
 
     # --- sim worker ------------------------------------------------------------------------------
     def open(self, kind: str, out: str, port: int) -> None:
-        """Start a session from input ``kind`` into dataset ``out`` (sim worker)."""
+        """Start a session from input ``kind`` into dataset ``out`` (sim worker); ``out`` is a client's
+        path: inside the workspace, a bare name in its ``data/`` (:mod:`viewers.studio.paths`)."""
         from recorders.session import RecordingSession, SessionConfig
+        from viewers.studio.paths import client_new_dataset
 
+        out = str(client_new_dataset(self.ctx.workspace, out))  # before a session or a server starts
         if self.session is not None:
             self.finish()
         source = self._make_source(kind, port)

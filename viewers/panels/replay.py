@@ -65,7 +65,7 @@ class ReplayPanel(PlayingPanel):
         @self.open_button.on_click
         def _(_) -> None:
             self.stop()
-            self.submit(self.open, self.path_input.value.strip())
+            self.submit(self.open_typed, self.path_input.value.strip())
 
         # Server-side assignments (``event.client is None``) come from this panel's own updates.
         @self.episode_input.on_update
@@ -90,6 +90,15 @@ class ReplayPanel(PlayingPanel):
             self.submit(self.open, self._initial)
 
     # --- worker-thread work ----------------------------------------------------------------------
+    def open_typed(self, typed: str) -> None:
+        """Open the dataset a client typed: inside the workspace only, relative to it or its ``data/``
+        (:mod:`viewers.studio.paths`); the ``--dataset`` of the command line goes to :meth:`open`."""
+        from viewers.studio.paths import client_dataset
+
+        if not typed:
+            raise DatasetError("no dataset path given; enter the folder of a zarr dataset")
+        self.open(str(client_dataset(self.ctx.workspace, typed)))
+
     def open(self, path: str) -> None:
         """Open the dataset at ``path`` read-only and show its first episode (worker thread)."""
         from fgo_studio.data.store import ReplayStore

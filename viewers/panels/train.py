@@ -27,8 +27,11 @@ import numpy as np
 
 from fgo_studio.methods import settings_hint
 from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD, method_names
-from viewers.studio.jobs_view import JobTrack, check_in_workspace, fmt_duration
+from viewers.studio.jobs_view import JobTrack, fmt_duration
+from viewers.studio.paths import client_dataset
 from viewers.panels.base import Panel
+from viewers.panels.quickstart import (DEFAULT_SPEED, QuickstartPlan, Speed, estimate_markdown, load_speed, progress,
+                                       save_speed, summary_markdown)
 from viewers.widgets.live_plot import LivePlot
 from viewers.widgets.path_picker import PathPicker
 from viewers.widgets.status import md_escape
@@ -39,26 +42,19 @@ REFRESH_S = 0.4
 """Seconds between two refreshes of the job list and the loss curves."""
 STATE_COLORS = {"queued": "gray", "running": "blue", "finished": "green", "failed": "red", "cancelled": "yellow"}
 
-# Measured on this project's 2-core CPU (docs/notebook/2026-12-13-benchmarks-cpu.md): a cpu-small low-dim training
-# step at batch 64 takes about 0.1 s, a noisy Lift episode with point clouds about 2.8 s to
-# generate (50 in 2.3 min), and a worker process about 15 s to start (imports, env).
-STEP_S = 0.10
-EPISODE_S = 2.8
-JOB_START_S = 15.0
-QUICKSTART_EPISODES = 20
-QUICKSTART_STEPS = 2000
+# The Quickstart's budget, estimate and summary: viewers.panels.quickstart
+QUICKSTART_EPISODES = QuickstartPlan().episodes
+QUICKSTART_STEPS = QuickstartPlan().steps
 
 
-def quickstart_estimate_s(episodes: int, steps: int, batch_size: int = 64) -> float:
-    """Expected wall time [s] of the Quickstart on a 2-core CPU: one generate and two trainings in turn."""
-    return 3 * JOB_START_S + episodes * EPISODE_S + 2 * steps * STEP_S * batch_size / 64
+def quickstart_estimate_s(episodes: int, steps: int, speed: Speed = DEFAULT_SPEED) -> float:
+    """Expected wall time [s] of the Quickstart: one generate and two trainings in turn (at ``speed``)."""
+    return QuickstartPlan(episodes=int(episodes), steps=int(steps)).estimate_s(speed)
 
 
 def quickstart_train_config(policy: str, dataset: str, steps: int, seed: int = 0) -> dict[str, Any]:
-    """The Quickstart's training config: cpu-small, low-dim observations, one thread."""
-    return {"policy": policy, "dataset": dataset, "preset": "cpu-small", "obs": "lowdim", "steps": int(steps),
-            "batch_size": 64, "seed": int(seed), "threads": 1, "val_every": max(1, min(200, steps // 5)),
-            "log_every": max(1, min(10, steps // 20)), "ckpt_every": max(1, min(500, steps))}
+    """The Quickstart's training config (:meth:`QuickstartPlan.train_config`)."""
+    return QuickstartPlan(steps=int(steps), seed=int(seed)).train_config(policy, str(dataset))
 
 
 class _JobRow:
@@ -137,9 +133,11 @@ class TrainPanel(Panel):
                 "From nothing to a trained **DP3** and **FGO**: generate noisy scripted Lift demonstrations "
                 "(point clouds and low-dim keys), then train both (preset cpu-small, low-dim observations) as "
                 "background jobs. They keep running if the page or the studio is closed.")
-            self.qs_episodes = gui.add_number("Demonstrations", initial_value=QUICKSTART_EPISODES, min=1, max=500, step=1)
-            self.qs_steps = gui.add_number("Steps per policy", initial_value=QUICKSTART_STEPS, min=1, max=200_000, step=1)
+            # no min/max: viser would clamp a bad value without a word; checked in _update_estimate
+            self.qs_episodes = gui.add_number("Demonstrations", initial_value=QUICKSTART_EPISODES, step=1)
+            self.qs_steps = gui.add_number("Steps per policy", initial_value=QUICKSTART_STEPS, step=1)
             self.qs_estimate = gui.add_markdown("")
+            self.qs_summary = gui.add_markdown("")  # the last Quickstart's closing line
             self.qs_button = gui.add_button("Start Quickstart", color="green")
         with gui.add_folder("New training job"):
             self.f_policy = gui.add_dropdown("Policy", options=method_names(), initial_value=DEFAULT_METHOD,
@@ -178,7 +176,7 @@ class TrainPanel(Panel):
 
         self.qs_episodes.on_update(lambda _: self._update_estimate())
         self.qs_steps.on_update(lambda _: self._update_estimate())
-        self.qs_button.on_click(lambda _: self._queue(self.start_quickstart, int(self.qs_episodes.value), int(self.qs_steps.value)))
+        self.qs_button.on_click(lambda _: self._queue(self._quickstart_clicked))
         self.f_start.on_click(lambda _: self._queue(self.start_training, self.form_config(), int(self.f_nproc.value),
                                                     self.f_name.value.strip() or None))
         @self.plot_job.on_update
@@ -236,9 +234,8 @@ class TrainPanel(Panel):
 
         if not config.get("dataset"):
             raise ConfigError("choose a dataset (the list shows the workspace's data/ folder) or type its path")
-        check_in_workspace(config["dataset"], self.ctx.workspace, (self.ctx.options.get("dataset"),))
-        if not Path(config["dataset"]).expanduser().exists():
-            raise ConfigError(f"dataset {config['dataset']!r} not found; pick one from the list or type an existing folder")
+        # inside the workspace (or the --dataset it was started with); relative: to it or its data/
+        config = {**config, "dataset": str(client_dataset(self.ctx.workspace, config["dataset"], (self.ctx.options.get("dataset"),)))}
         TrainConfig.from_dict({**config, "out": "."})  # the config's own checks; out is the job folder
         if nproc < 1:
             raise ConfigError(f"processes must be >= 1, got {nproc}")
@@ -255,14 +252,20 @@ class TrainPanel(Panel):
 
         if episodes < 1 or steps < 1:
             raise ConfigError(f"Quickstart needs demonstrations >= 1 and steps >= 1, got {episodes} and {steps}")
+        plan = QuickstartPlan(episodes=int(episodes), steps=int(steps))
         stamp = stamp or time.strftime("%Y%m%d-%H%M%S")
         out = self.ctx.data_dir / f"quickstart-{stamp}.zarr"
-        spec = {"config": {"task": "lift", "episodes": int(episodes), "noise": "human", "seed": 0, "out": str(out),
-                           "obs_mode": "pointcloud"}, "quickstart": {"steps": int(steps)}}
+        spec = plan.generate_spec(out)
         rec = self.ctx.jobs.submit("generate", spec, name=f"qs-{stamp}-data")
-        self.set_status(f"Quickstart: generating {episodes} demonstrations into `{md_escape(out.name)}`, "
-                        f"then DP3 and FGO train {steps} steps each (about {fmt_duration(quickstart_estimate_s(episodes, steps))}).")
+        self.set_status(f"Quickstart **{md_escape(stamp)}** started: {episodes} demonstrations into `{md_escape(out.name)}`, "
+                        f"then DP3 and FGO {steps} steps each (the estimate above follows the jobs).")
         return rec
+
+    def _quickstart_clicked(self) -> None:
+        from viewers.widgets.numbers import checked_int
+
+        self.start_quickstart(checked_int(self.qs_episodes.value, "Demonstrations", 1, 500),
+                              checked_int(self.qs_steps.value, "Steps per policy", 1, 200_000))
 
     def _chain(self, recs: list[Any]) -> None:
         """Submit the two trainings of every finished Quickstart generate job that has none yet."""
@@ -277,9 +280,10 @@ class TrainPanel(Panel):
             if not todo:
                 continue
             spec = read_json(Path(r.run_dir) / "spec.json", "job spec")
-            steps = int(spec.get("quickstart", {}).get("steps", QUICKSTART_STEPS))
+            plan = QuickstartPlan.from_spec(spec.get("quickstart"))
+            steps = plan.steps
             for p in todo:
-                self.ctx.jobs.submit("train", {"config": quickstart_train_config(p, spec["config"]["out"], steps)},
+                self.ctx.jobs.submit("train", {"config": plan.train_config(p, spec["config"]["out"])},
                                      name=f"qs-{stamp}-{p}")
             self.ctx.notify("Quickstart", f"Dataset ready; training DP3 and FGO ({steps} steps each).", color="blue")
 
@@ -317,6 +321,7 @@ class TrainPanel(Panel):
         if finished_now and self.refreshes > 0:  # (the first refresh only finds what the pickers listed at build)
             self._refresh_pickers()
         self._update_summary(recs)
+        self._update_quickstart(recs)
         self._plot_selected()
         self.refreshes += 1
 
@@ -366,6 +371,43 @@ class TrainPanel(Panel):
             self.val_plot.set_data(v[:, 0], v[:, 1])
 
     def _update_estimate(self) -> None:
-        eps, steps = int(self.qs_episodes.value or 1), int(self.qs_steps.value or 1)
-        self.qs_estimate.content = (f"Expected time on a 2-core CPU: about **{fmt_duration(quickstart_estimate_s(eps, steps))}** "
-                                    f"({eps} demonstrations, then {steps} steps for each policy, one job at a time).")
+        """The estimate of a Quickstart not started yet, at the speeds measured here (refused values say so)."""
+        from fgo_studio.errors import ConfigError
+        from viewers.widgets.numbers import checked_int
+
+        if getattr(self, "quickstart", None) is not None and not self.quickstart.done:
+            return  # a running Quickstart's live estimate is shown (_update_quickstart)
+        try:
+            eps = checked_int(self.qs_episodes.value, "Demonstrations", 1, 500)
+            steps = checked_int(self.qs_steps.value, "Steps per policy", 1, 200_000)
+        except ConfigError as e:
+            self.qs_estimate.content = f"**Error:** {md_escape(str(e))}"
+            return
+        speed = load_speed(self.ctx.runs_dir)
+        plan = QuickstartPlan(episodes=eps, steps=steps)
+        self.qs_estimate.content = (f"Expected time: about **{fmt_duration(plan.estimate_s(speed))}** "
+                                    f"({eps} demonstrations, then {steps} steps at batch {plan.batch_size} for each policy, "
+                                    f"one job at a time; speeds {speed.source}).")
+
+    def _update_quickstart(self, recs: list[Any]) -> None:
+        """The newest Quickstart: its live estimate while it runs, its summary line once it has ended."""
+        stamps = sorted({r.id[len("qs-"):].rsplit("-", 1)[0] for r in recs if r.id.startswith("qs-") and r.id.endswith("-data")})
+        if not stamps:
+            return
+        was = getattr(self, "quickstart", None)
+        prog = progress(stamps[-1], self.records, self.tracks, base=load_speed(self.ctx.runs_dir))
+        self.quickstart = prog
+        if not prog.done:
+            text = estimate_markdown(prog)
+            if self.qs_estimate.content != text:
+                self.qs_estimate.content = text
+        else:
+            if was is not None and not was.done and was.stamp == prog.stamp and len(prog.checkpoints) == 2:
+                save_speed(self.ctx.runs_dir, prog.speed, prog.stamp)  # the next estimate starts from these
+            text = summary_markdown(prog, self.ctx.workspace)
+            if self.status is not None and self.status.content.startswith(f"Quickstart **{md_escape(prog.stamp)}** started"):
+                self.set_status(text)  # the "started ..." line ends with its job
+            if self.qs_summary.content != text:
+                self.qs_summary.content = text
+            if was is not None and not was.done:
+                self._update_estimate()  # back to the estimate of a next Quickstart

@@ -98,19 +98,29 @@ def _strip(chunk: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------- blueprint
-def trace_blueprint(dim_names: list[str], names: tuple[str, ...] = (DEFAULT_BASELINE, DEFAULT_METHOD)) -> Any:
+def trace_blueprint(dim_names: list[str], names: tuple[str, ...] = (DEFAULT_BASELINE, DEFAULT_METHOD),
+                    branches: dict[str, tuple[str, str]] | None = None) -> Any:
     """A default layout like the Inspect tab: paths, per-policy spectra, x̂0 per dimension,
-    schedules; one column per traced entry ``names`` (the first is the reference)."""
+    schedules; one column per traced entry ``names`` (the first is the reference). ``branches``
+    maps an entry that blends two branches to their labels: its column also plots both branch
+    outputs and the blend of ``dim_names[0]``."""
     import rerun.blueprint as rrb
 
+    branches = branches or {}
+
     def side(p: str) -> Any:
-        return rrb.Vertical(
+        views = [
             rrb.BarChartView(origin=f"trace/{p}/dct/x_t", name=f"{p.upper()} DCT energy of x_t"),
             rrb.BarChartView(origin=f"trace/{p}/dct/x0_hat", name=f"{p.upper()} DCT energy of x̂0"),
             rrb.BarChartView(origin=f"trace/{p}/haar/x0_hat/energy", name=f"{p.upper()} Haar energy per band of x̂0"),
             rrb.TimeSeriesView(origin=f"trace/{p}/x0_hat/{dim_names[0]}", name=f"{p.upper()} x̂0 {dim_names[0]} per chunk index"),
-            name=p.upper(),
-        )
+        ]
+        if p in branches:
+            a, b = branches[p]
+            views.append(rrb.TimeSeriesView(
+                contents=[f"trace/{p}/branches/{entity_part(x)}/{dim_names[0]}" for x in (a, b, "blend")],
+                name=f"{p.upper()} {a}, {b} and blend ({dim_names[0]}, normalised)"))
+        return rrb.Vertical(*views, name=p.upper())
 
     ref = names[0].upper()
     return rrb.Blueprint(
@@ -135,6 +145,7 @@ def trace_blueprint(dim_names: list[str], names: tuple[str, ...] = (DEFAULT_BASE
 def summary_markdown(pair: Any) -> str:
     """The trace's inputs and numbers as Markdown (the .rrd's ``trace/summary``), a column per entry."""
     from viewers.inspect.chunk_views import chunk_distance, chunk_metrics
+    from viewers.inspect.plots import trace_label
 
     ts = list(pair.traces.values())
     ms = [chunk_metrics(t.final_action) for t in ts]
@@ -143,7 +154,7 @@ def summary_markdown(pair: Any) -> str:
         return f"| {name} | " + " | ".join(str(c) for c in cells) + " |"
 
     lines = [f"**observation** {pair.observation.label} · **seed** {pair.seed}", "",
-             row("", [t.name.upper() for t in ts]), "|---" * (len(ts) + 1) + "|",
+             row("", [trace_label(t) for t in ts]), "|---" * (len(ts) + 1) + "|",
              row("weights", [t.label for t in ts]),
              row("reverse steps", [t.n_steps for t in ts]),
              row("network evaluations", [t.n_network_evaluations for t in ts]),
@@ -151,7 +162,7 @@ def summary_markdown(pair: Any) -> str:
              row("ATV of final chunk", [f"{m['atv']:.5f}" for m in ms]),
              row("JerkRMS of final chunk positions (m/s³)", [f"{m['jerk_rms']:.3f}" for m in ms]), ""]
     ref = ts[0]
-    lines += [f"‖x̂0 {t.name.upper()} − {ref.name.upper()}‖ (final, action units) = {chunk_distance(t.final_action, ref.final_action):.5f}"
+    lines += [f"‖x̂0 {trace_label(t)} − {trace_label(ref)}‖ (final, action units) = {chunk_distance(t.final_action, ref.final_action):.5f}"
               for t in ts[1:]]
     return "\n".join(lines)
 
@@ -287,6 +298,11 @@ def write_trace_rrd(path: str | os.PathLike, pair: Any) -> Path:
     from viewers.inspect.traces import action_dim_names
 
     dims = action_dim_names(pair.reference.final_action.shape[1])
-    with atomic_rrd(path, blueprint=trace_blueprint(dims, pair.names)) as rec:
+    from fgo_studio.registry import METHODS
+    from viewers.inspect.plots import branch_labels, trace_method
+
+    branches = {n: branch_labels(t) for n, t in pair.traces.items()
+                if METHODS.get(trace_method(t)) is not None and METHODS[trace_method(t)].has_branches}
+    with atomic_rrd(path, blueprint=trace_blueprint(dims, pair.names, branches)) as rec:
         log_trace_pair(rec, pair, dims)
     return Path(path)

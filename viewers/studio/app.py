@@ -50,6 +50,9 @@ class StudioApp:
         verbose: let viser print its own start-up banner.
         workspace: the studio's folder (datasets in ``data/``, runs and jobs in ``runs/``; created).
         panels: panel classes to build, in tab order (default :data:`viewers.panels.PANELS`).
+        token: token browsers must present (``?token=``); ``None``: none on loopback, generated
+            otherwise; empty: ``ConfigError``. Checked by :class:`~viewers.studio.auth.AuthFront`.
+        certfile, keyfile: PEM certificate and key: serve https/wss (through the front).
     """
 
     def __init__(
@@ -62,6 +65,9 @@ class StudioApp:
         verbose: bool = True,
         workspace: str | os.PathLike = "fgo-workspace",
         panels: "list[type] | None" = None,
+        token: str | None = None,
+        certfile: str | None = None,
+        keyfile: str | None = None,
     ) -> None:
         import viser
         from mjviser import ViserMujocoScene
@@ -71,18 +77,29 @@ class StudioApp:
         from viewers.studio.context import StudioContext
         from viewers.panels import PANELS
         from viewers.studio.scene_colors import scene_model
+        from viewers.studio.tab_layers import TabLayers
         from viewers.studio.workers import Worker
+        from viewers.studio.auth import AuthFront, studio_token, tls_context
 
+        # Before anything is built: a bad token or certificate is a configuration error.
+        self.token = studio_token(host, token)
+        tls = tls_context(certfile, keyfile)
+        self.front: AuthFront | None = None
         # The model's random parameters (Lift's cube size) come from the datasets' model seed, so an
         # episode recorded here renders and replays in the same model as generated ones.
         self.env = env if env is not None else make_dataset_env(task, obs_mode="lowdim")
-        self.server = viser.ViserServer(host=host, port=port, label="FGO Studio", verbose=verbose)
+        fronted = self.token is not None or tls is not None  # viser stays on loopback behind the front
+        self.server = viser.ViserServer(host="127.0.0.1" if fronted else host, port=0 if fronted else port,
+                                        label="FGO Studio", verbose=verbose)
         self.host = host
         self._closed = False
         self.scene_updates = 0
         self._scene_lock = threading.Lock()
         try:
-            self.server.gui.configure_theme(control_width="medium")
+            if fronted:
+                self.front = AuthFront(self.server.get_port(), host, port, self.token, tls)
+                self.front.start()
+            self.server.gui.configure_theme(control_width="large")  # plots and tables need the room (issue #27: ~300 px plots at "medium")
             # a copy of the model whose textured boxes carry their texture's colour (viewers.studio.scene_colors)
             self.scene = ViserMujocoScene(self.server, scene_model(self.env.raw.sim.model._model), num_envs=1)
             self._show_only_visual_geoms()
@@ -100,8 +117,12 @@ class StudioApp:
             )
             self.server.gui.add_markdown(f"**FGO Studio** · task `{self.env.spec.name}`")
             tabs = self.server.gui.add_tab_group()
-            for cls in (PANELS if panels is None else panels):
+            classes = PANELS if panels is None else panels
+            # each tab's scene layer (/replay, /inspect, ...) exists before its panel draws (viewers.studio.tab_layers)
+            self.layers = TabLayers(self.server, [cls.title for cls in classes])
+            for cls in classes:
                 self.ctx.panels.append(cls(self.ctx, tabs))
+            self.layers.attach(self.ctx.panels)
             for p in self.ctx.panels:  # in tab order: Simulation's first reset comes before Replay opens
                 p.start()
         except BaseException:
@@ -172,17 +193,30 @@ class StudioApp:
                 log.debug("notification to client %s failed", client.client_id, exc_info=True)
 
     def _on_worker_error(self, label: str, e: BaseException) -> None:
-        log.warning("studio: %s failed: %s", label, e)
+        from fgo_studio.errors import FGOStudioError
+
+        # one line; a panel's own error (FGOStudioError) already had its line from Panel.show_error
+        log.log(logging.DEBUG if isinstance(e, FGOStudioError) else logging.WARNING, "studio: %s failed: %s", label,
+                f"{type(e).__name__}: {e}" if not isinstance(e, FGOStudioError) else e)
 
     # --- life cycle ----------------------------------------------------------------------------
     @property
     def port(self) -> int:
-        return self.server.get_port()
+        """The port browsers connect to (the front's when there is one)."""
+        return self.front.port if self.front is not None else self.server.get_port()
+
+    def url_for(self, host: str | None = None) -> str:
+        """The URL to open, with ``?token=`` when one is required; ``host`` replaces the bound one."""
+        if host is None:
+            host = "127.0.0.1" if self.host in ("0.0.0.0", "") else ("::1" if self.host == "::" else self.host)
+        host = f"[{host}]" if ":" in host else host
+        scheme = "https" if self.front is not None and self.front.ssl_context is not None else "http"
+        return f"{scheme}://{host}:{self.port}" + (f"/?token={self.token}" if self.token else "")
 
     @property
     def url(self) -> str:
-        host = "127.0.0.1" if self.host in ("0.0.0.0", "") else ("[::1]" if self.host == "::" else self.host)
-        return f"http://{host}:{self.port}"
+        """The URL to open on this machine (loopback for a wildcard bind), with the token."""
+        return self.url_for()
 
     def close(self) -> None:
         """Stop the workers, close the panels and the env, stop the server (idempotent)."""
@@ -201,6 +235,9 @@ class StudioApp:
             except Exception:  # noqa: BLE001 - one panel's failure must not keep the rest open
                 log.exception("studio: closing panel %s failed", p.title)
         try:
+            if self.front is not None:
+                log.debug("studio close: auth front")
+                self.front.stop()
             log.debug("studio close: viser server")
             self.server.stop()
         finally:

@@ -3,12 +3,16 @@
     .venv/bin/fgo-studio studio                       # lift task on http://127.0.0.1:8080, ./fgo-workspace
     .venv/bin/fgo-studio studio --workspace ~/fgo     # datasets in ~/fgo/data, runs and jobs in ~/fgo/runs
     .venv/bin/fgo-studio studio --task stack --dataset data/stack.zarr
-    .venv/bin/fgo-studio studio --host 0.0.0.0        # reachable from other machines
+    .venv/bin/fgo-studio studio --host 0.0.0.0        # reachable from other machines, with a login token
+    .venv/bin/fgo-studio studio --host 0.0.0.0 --certfile cert.pem --keyfile key.pem   # over https
 
 The terminal shows the URL, the workspace and job progress (a line when a job of the workspace
 starts or ends) and real warnings. robosuite's own start-up chatter (the private macro file, the
 controller components a Panda lacks, optional packages) goes to ``WORKSPACE/studio.log`` at
 debug level instead, unless ``--verbose``. It serves until Ctrl-C or SIGTERM; jobs keep running after it.
+
+Off loopback every browser needs a token (``--token``, or one generated and printed in the URL
+to open); it is checked by :mod:`viewers.studio.auth` before viser's protocol is spoken.
 """
 
 from __future__ import annotations
@@ -129,6 +133,12 @@ class StudioConfig:
     """The studio's folder: datasets in WORKSPACE/data, runs and background jobs in WORKSPACE/runs (created)."""
     verbose: bool = False
     """Show robosuite's start-up messages and debug logs in the terminal (otherwise they go to WORKSPACE/studio.log)."""
+    token: str | None = None
+    """Token browsers must pass as ?token= (generated and printed when binding off loopback; never empty)."""
+    certfile: str | None = None
+    """TLS certificate (PEM); with --keyfile the studio serves https and wss."""
+    keyfile: str | None = None
+    """TLS private key (PEM) of --certfile."""
 
     def __post_init__(self) -> None:
         from fgo_studio.sim.tasks import get_task
@@ -193,6 +203,11 @@ def main(argv: list[str], prog: str = "fgo-studio studio") -> int:
     import tyro
 
     cfg = tyro.cli(StudioConfig, args=argv, prog=prog)
+    from viewers.studio.auth import studio_token, tls_context
+
+    # Here, not in StudioConfig: the front door prints a ConfigError as one line (tyro would box it).
+    studio_token(cfg.host, cfg.token)  # an empty token
+    tls_context(cfg.certfile, cfg.keyfile)  # one of the two, or an unreadable certificate
     os.environ.setdefault("MUJOCO_GL", "egl")
     import time
 
@@ -212,9 +227,17 @@ def main(argv: list[str], prog: str = "fgo-studio studio") -> int:
         print(f"{prog}: building the {cfg.task!r} scene …", flush=True)
         with quiet_stdout(not cfg.verbose):  # viser prints its banner box whatever `verbose` says
             app = StudioApp(task=cfg.task, host=cfg.host, port=cfg.port, dataset=cfg.dataset, verbose=cfg.verbose,
-                            workspace=workspace)
-        where = " (all interfaces)" if cfg.host in ("0.0.0.0", "::", "") else ""
-        print(f"{prog}: FGO Studio is running at {app.url}{where}. Press Ctrl-C to stop.", flush=True)
+                            workspace=workspace, token=cfg.token, certfile=cfg.certfile, keyfile=cfg.keyfile)
+        if cfg.host in ("0.0.0.0", "::", ""):
+            from recorders.net import reachable_hosts
+
+            others = ", ".join(app.url_for(h) for h in reachable_hosts(cfg.host))
+            print(f"{prog}: FGO Studio is running at {app.url} (all interfaces; from other machines: {others}). "
+                  f"Press Ctrl-C to stop.", flush=True)
+        else:
+            print(f"{prog}: FGO Studio is running at {app.url}. Press Ctrl-C to stop.", flush=True)
+        if app.token:
+            print(f"{prog}: browsers need the token in that URL (it is set as a cookie on first open)", flush=True)
         watch_jobs(app.ctx.jobs, stop, prog)
         while True:
             time.sleep(1.0)

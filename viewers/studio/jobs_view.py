@@ -17,16 +17,11 @@ from trainers.run_folder import EventReader, read_json
 
 def check_in_workspace(path: str | Path, workspace: Path, allowed: tuple[str | Path | None, ...] = ()) -> Path:
     """``path`` resolved; a :class:`ConfigError` when it lies outside ``workspace`` and is not in ``allowed``
-    (paths the studio was started with, e.g. ``--dataset``)."""
-    from fgo_studio.errors import ConfigError
+    (paths the studio was started with, e.g. ``--dataset``); relative paths start at the workspace
+    (:func:`viewers.studio.paths.client_path`, which every panel path field uses)."""
+    from viewers.studio.paths import client_path
 
-    p = Path(path).expanduser().resolve()
-    ws = Path(workspace).expanduser().resolve()
-    ok = {Path(a).expanduser().resolve() for a in allowed if a}
-    if p != ws and ws not in p.parents and p not in ok and not any(a in p.parents for a in ok):
-        raise ConfigError(f"path {str(path)!r} is outside the workspace {str(ws)!r}; put it under the workspace "
-                          f"or start the studio with --workspace / --dataset pointing at it")
-    return p
+    return client_path(workspace, path, allowed=allowed)
 
 
 def fmt_duration(seconds: float | None) -> str:

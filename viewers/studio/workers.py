@@ -95,8 +95,11 @@ class Worker:
 
     # --- the thread ------------------------------------------------------------------------------
     def _report(self, label: str, e: BaseException) -> None:
-        log.exception("studio worker: %s failed", label, exc_info=e)
-        if self.on_error is not None:
+        # the traceback at debug level: WORKSPACE/studio.log only; the terminal gets one line (on_error)
+        log.debug("studio worker: %s failed", label, exc_info=e)
+        if self.on_error is None:
+            log.warning("studio worker: %s failed: %s: %s", label, type(e).__name__, e)
+        else:
             try:
                 self.on_error(label, e)
             except Exception:  # pragma: no cover - the error handler itself failed
