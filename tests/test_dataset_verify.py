@@ -146,3 +146,37 @@ def test_a_read_only_dataset_reads_without_a_lock_and_refuses_appends_in_one_lin
         assert "\n" not in str(exc.value) and not (path / ".lock").exists()
     finally:
         os.chmod(path, 0o755)
+
+
+def test_new_datasets_checksum_every_chunk_and_dp3_still_reads_them(tmp_path, capsys):
+    """A CRC-32 per chunk (numcodecs 'crc32' filter) finds a flipped byte; DP3's ReplayBuffer.copy_from_path
+    (zarr.copy_store of meta/ and data/<key> into memory, then zarr decodes) still reads the store."""
+    import json
+
+    import zarr
+
+    from _dp3_helpers import create_indices, sample_sequence
+    from fgo_studio.data.store import ReplayStore
+
+    path = make(tmp_path)
+    for arr in ("data/action", "data/point_cloud_front", "meta/episode_ends"):
+        assert json.loads((path / arr / ".zarray").read_text())["filters"] == [{"id": "crc32"}], arr
+    mem = zarr.MemoryStore()  # as DP3's ReplayBuffer.copy_from_store reads a dataset folder (no recompression)
+    src = zarr.DirectoryStore(str(path))
+    root = zarr.group(store=mem)
+    zarr.copy_store(src, mem, source_path="/meta", dest_path="/meta")
+    root.create_group("data", overwrite=True)
+    for key in ("action", "agent_pos"):
+        zarr.copy_store(src, mem, source_path=f"/data/{key}", dest_path=f"/data/{key}")
+    ends = root["meta"]["episode_ends"][:]
+    with ReplayStore.open(path) as store:
+        assert ends.tolist() == store.episode_ends.tolist()
+        np.testing.assert_array_equal(root["data"]["action"][:], store.read("action"))
+        idx = create_indices(ends, 8, pad_before=1, pad_after=3)
+        np.testing.assert_array_equal(sample_sequence(root["data"]["action"][:], 8, *idx[5]), sample_sequence(store.read("action"), 8, *idx[5]))
+    chunk = path / "data" / "point_cloud_front" / "1.0.0"
+    b = bytearray(chunk.read_bytes())
+    b[len(b) // 2] ^= 0x04  # one flipped bit in the compressed bytes
+    chunk.write_bytes(bytes(b))
+    lines = problems(capsys, path)
+    assert len(lines) == 1 and "'data/point_cloud_front' chunk 1.0.0 (steps 10-19, episodes 0-1) cannot be decoded" in lines[0], lines

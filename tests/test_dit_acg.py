@@ -6,13 +6,17 @@ import numpy as np
 import pytest
 import torch
 
-from fgo_studio.checkpoint import load_checkpoint, save_checkpoint
+from fgo_studio.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
+from fgo_studio.cli import main as cli_main
 from fgo_studio.errors import ConfigError
 from fgo_studio.methods import parse_settings
 from fgo_studio.methods.acg_dit import ACGSettings
 from fgo_studio.methods.dit import DiTSettings
 from fgo_studio.networks.dit import DiTNoiseNet
 from fgo_studio.policies import make_scheduler
+from trainers.synthetic import make_synthetic_store
+from trainers.train.config import TrainConfig
+from trainers.train.loop import train
 
 from _policy_helpers import tiny_batch, tiny_obs, tiny_policy
 
@@ -233,8 +237,6 @@ TINY_SETTINGS = ["n_layers=2", "width=32", "n_heads=4", "time_embed_dim=16", "ml
 
 
 def _train(dataset, out, policy, steps, *extra):
-    from fgo_studio.cli import main as cli_main
-
     return cli_main(["train", "--dataset", dataset, "--out", str(out), "--policy", policy, "--steps", str(steps),
                      "--batch-size", "4", "--num-inference-steps", "2", "--val-every", "2", "--ckpt-every", "2",
                      "--log-every", "1", "--warmup-steps", "1", "--seed", "3", "--device", "cpu", *extra])
@@ -242,17 +244,10 @@ def _train(dataset, out, policy, steps, *extra):
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    from trainers.synthetic import make_synthetic_store
-
     return make_synthetic_store(tmp_path_factory.mktemp("ds") / "ds.zarr", n_episodes=3, T=24, seed=0)
 
 
 def test_train_dit_resumes_where_an_uninterrupted_run_ends(dataset, tmp_path):
-    from fgo_studio.checkpoint import read_checkpoint
-
-    from trainers.train.config import TrainConfig
-    from trainers.train.loop import train
-
     settings = ["--settings", *TINY_SETTINGS]
     assert _train(dataset, tmp_path / "full", "dit", 4, *settings) == 0
     part = TrainConfig(dataset=dataset, out=str(tmp_path / "part"), policy="dit", steps=4, batch_size=4,
@@ -277,6 +272,7 @@ def test_train_acg_dit_takes_its_settings_from_the_cli(dataset, tmp_path):
     assert ck.config.settings.guidance_weight == 2.0 and ck.config.settings.incoherent_layers == (2,)
     tr = ck.policy.predict_action(tiny_obs_for(ck.config), trace=True).trace
     assert tr.weights == [3.0, 3.0] and tr.branch_labels == ("incoherent", "coherent")
+
 
 def test_train_refuses_a_layer_outside_the_network(dataset, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:

@@ -221,3 +221,46 @@ def test_train_resume_checkpoint_and_eval_through_the_cli(tmp_path, capsys):
         main(["train", "--policy", "freqpolicy", "--dataset", str(data), "--out", str(tmp_path / "bad"),
               "--settings", "mae_width=33"])
     assert bad.value.code == 2 and "mae_width must be divisible by mae_heads" in capsys.readouterr().err
+
+
+def test_head_step_is_the_authors_ancestral_step_and_the_vlb_vanishes_for_a_perfect_head():
+    from fgo_studio.networks.diffusion_head import TokenDiffusion
+
+    diff = TokenDiffusion(1000, 10, "ancestral", learn_sigma=True)
+    ts = diff.timesteps()
+    # IDDPM's respaced process by hand (float64): β'_i = 1 − ᾱ_{t_i}/ᾱ_{t_{i−1}} on the kept steps
+    ab = diff.train_scheduler.alphas_cumprod.double()
+    kept = sorted(ts)
+    ab_k = ab[kept]
+    ab_prev = torch.cat([torch.ones(1, dtype=torch.float64), ab_k[:-1]])
+    beta = 1 - ab_k / ab_prev
+    post_var = beta * (1 - ab_prev) / (1 - ab_k)
+    g = torch.Generator().manual_seed(0)
+    x, eps, v = (torch.randn(6, 4, generator=g) for _ in range(3))
+    v = v.clamp(-1, 1)
+    for t in ts[:-1]:  # t = 0 adds no noise in either
+        i = kept.index(t)
+        x0 = (x.double() - (1 - ab_k[i]).sqrt() * eps.double()) / ab_k[i].sqrt()
+        mean = (beta[i] * ab_prev[i].sqrt() / (1 - ab_k[i])) * x0 + ((1 - ab_prev[i]) * (1 - beta[i]).sqrt() / (1 - ab_k[i])) * x.double()
+        frac = (v.double() + 1) / 2
+        log_var = frac * beta[i].log() + (1 - frac) * post_var[i].log()
+        noise = torch.randn(6, 4, generator=torch.Generator().manual_seed(t))
+        want = mean + (0.5 * log_var).exp() * noise.double()
+        got = diff.sample_scheduler.step(torch.cat([eps, v], 1), t, x, generator=torch.Generator().manual_seed(t)).prev_sample
+        torch.testing.assert_close(got.double(), want, atol=2e-4, rtol=1e-4)
+
+    x0 = torch.rand(4000, 4, generator=g) * 2 - 1
+
+    def head(v_value):
+        def net(xt, t, z, c):
+            a, b = diff._at("sqrt_ab", t, xt), diff._at("sqrt_1mab", t, xt)
+            return torch.cat([(xt - a * x0) / b, torch.full_like(xt, v_value)], dim=1)
+        return net
+
+    z, c = torch.zeros(4000, 1), torch.zeros(4000)
+    t = torch.randint(0, 1000, (4000,), generator=torch.Generator().manual_seed(1))  # the loss's first draw
+    perfect = diff.loss(head(-1.0), x0, z, c, torch.Generator().manual_seed(1))  # true ε, posterior variance
+    assert perfect[t > 0].abs().max() < 1e-5  # ‖ε − ε̂‖² = 0 and KL = 0; t = 0 keeps the decoder NLL
+    assert (perfect[t == 0] > 0.01).all() and (t == 0).any()
+    wrong = diff.loss(head(1.0), x0, z, c, torch.Generator().manual_seed(1))  # variance β_t instead: KL > 0
+    assert wrong[(t > 0) & (t < 50)].min() > 1e-4

@@ -66,11 +66,17 @@ def test_quickstart_then_form_training_with_live_loss_and_cancel(app, page):
         recs = [r for r in train.records.values() if r.id.startswith("qs-")]
         return len(recs) == 3 and all(r.state in ("finished", "failed", "cancelled") for r in recs)
 
-    wait_until(quickstart_done, timeout=400, what="the Quickstart's three jobs to end")
+    wait_until(quickstart_done, timeout=600, what="the Quickstart's three jobs to end")  # each training ends with 5 Lift episodes
     qs = {r.id.rsplit("-", 1)[1]: r for r in train.records.values() if r.id.startswith("qs-")}
     assert {k: r.state for k, r in qs.items()} == {"data": "finished", "dp3": "finished", "fgo": "finished"}, \
         {k: r.error for k, r in qs.items()}
     assert train.tracks[qs["data"].id].step == 2 and train.tracks[qs["fgo"].id].loss[-1][0] == 4
+    # the closing line: success of each, where they are, the disk taken, "open Inspect" (also in the page)
+    wait_until(lambda: "Open **Inspect**" in train.qs_summary.content, what="the Quickstart's summary line")
+    summary = train.qs_summary.content
+    assert "**DP3** success" in summary and "**FGO** success" in summary and "checkpoints/latest.pt" in summary
+    assert train.quickstart.done and train.quickstart.disk > 0 and "disk " in summary
+    assert page.get_by_text("Open Inspect", exact=False).count() >= 1
     # Inspect lists the new checkpoints without a reload
     wait_until(lambda: any(qs["fgo"].id in o for o in inspect.fgo_picker.dropdown.options), what="Inspect to list the checkpoints")
     assert any(qs["dp3"].id in o for o in inspect.dp3_picker.dropdown.options)

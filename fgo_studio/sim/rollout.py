@@ -10,7 +10,37 @@ from __future__ import annotations
 import numpy as np
 
 from fgo_studio.data.schema import SIM_STATE_KEY
+from fgo_studio.errors import ConfigError
 from fgo_studio.sim.human_noise import HumanNoise
+
+
+PAPER_SUCCESS_HOLD = 11
+"""The paper's rule (robosuite's ``task_completion_hold_count``, as HenryWJL/fgo's
+``fgo/env/robosuite_env.py`` uses it): an evaluation episode succeeds only once the task's
+check has held for this many consecutive control steps. FGO Studio's evaluation default is 1
+(the first step the check holds)."""
+
+
+class SuccessHold:
+    """Counts consecutive successful steps; :meth:`update` says when the episode counts as a success.
+
+    Args:
+        hold: consecutive steps [>= 1] the success check must hold (1: the first success).
+    """
+
+    def __init__(self, hold: int = 1) -> None:
+        if int(hold) < 1:
+            raise ConfigError(f"success_hold must be >= 1 consecutive steps, got {hold}")
+        self.hold = int(hold)
+        self.run = 0
+
+    def reset(self) -> None:
+        self.run = 0
+
+    def update(self, ok: bool) -> bool:
+        """Feed one step's check; True once it has held ``hold`` steps in a row."""
+        self.run = self.run + 1 if ok else 0
+        return self.run >= self.hold
 
 
 def record_episode(

@@ -71,6 +71,7 @@ class _Slot:
     latencies: list = field(default_factory=list)
     t: int = 0
     success: bool = False
+    hold: Any = None
     record: dict | None = None
     states: list = field(default_factory=list)
     eef: list = field(default_factory=list)
@@ -80,12 +81,13 @@ class _Slot:
 
 def evaluate_policy_batched(policy: Any, envs: list[Any], seeds: list[int], baseline: str = "none", max_steps: int | None = None,
                             progress: Any = None, cancel: Any = None, rollout_dir: str | os.PathLike | None = None,
-                            rollout_rel: str = "") -> list[dict[str, Any]]:
+                            rollout_rel: str = "", success_hold: int = 1) -> list[dict[str, Any]]:
     """:func:`trainers.evaluate.runner.evaluate_policy` over ``len(envs)`` episodes at once.
 
     Returns the per-episode metrics in the order of ``seeds`` (each as ``rollout`` returns them).
     """
     from trainers.evaluate.baselines import ChunkPrediction, make_controller, policy_config
+    from fgo_studio.sim.rollout import SuccessHold
     from trainers.evaluate.runner import save_rollout
 
     cfg = policy_config(policy)
@@ -114,6 +116,7 @@ def evaluate_policy_batched(policy: Any, envs: list[Any], seeds: list[int], base
         s.controller.reset()
         s.gen = torch.Generator(device=device).manual_seed(s.seed)
         s.queue, s.actions, s.latencies, s.t, s.success = [], [], [], 0, False
+        s.hold = SuccessHold(success_hold)
         s.joints = [s.env.joint_positions()]
         s.record = {} if rollout_dir is not None else None
         if s.record is not None:
@@ -167,7 +170,7 @@ def evaluate_policy_batched(policy: Any, envs: list[Any], seeds: list[int], base
             if s.record is not None:
                 s.states.append(s.env.get_state())
                 s.eef.append(s.env.eef_pose()[0])
-            s.success = s.success or bool(info["success"])
+            s.success = s.hold.update(bool(info["success"]))
             if s.success or s.t >= steps:
                 finish(s)
                 if not start(s):

@@ -103,6 +103,11 @@ class EvalConfig:
     sample_f_base: int | None = None
     """FGO sampling ablation: override f_base at sampling; f_base = horizon keeps f_t = N at every step
     (the fine branch over the full band: FGO's network sampled like DP3)."""
+    success_hold: int = 1
+    """Consecutive control steps the task's success check must hold for an episode to count (and
+    end): 1 = the first success (FGO Studio's rule); the paper's protocol uses 11
+    (fgo_studio.sim.rollout.PAPER_SUCCESS_HOLD, robosuite's task_completion_hold_count).
+    Recorded in the results as ``success_hold``."""
     batch_envs: int = 1
     """Episodes run at once, one simulator each, their chunks sampled in one batched policy call
     (trainers.evaluate.batched); 1 = one episode after the other. Same seeds and metrics either way."""
@@ -126,6 +131,8 @@ class EvalConfig:
             raise ConfigError(f"max_steps must be >= 1, got {self.max_steps=}")
         if self.batch_envs < 1:
             raise ConfigError(f"batch_envs must be >= 1, got {self.batch_envs=}")
+        if self.success_hold < 1:
+            raise ConfigError(f"success_hold must be >= 1 consecutive steps, got {self.success_hold=}")
         from trainers.evaluate.baselines import check_baseline
 
         check_baseline(self.baseline)
@@ -170,12 +177,17 @@ def run_config_of(checkpoint: str | os.PathLike) -> dict[str, Any]:
 
 
 def rollout(env: Any, controller: Any, obs_keys: list[str], n_obs_steps: int, seed: int, max_steps: int, device: Any = "cpu",
-            record: dict[str, Any] | None = None) -> dict[str, Any]:
+            record: dict[str, Any] | None = None, success_hold: int = 1) -> dict[str, Any]:
     """One seeded episode; returns its metrics (see the module docstring).
 
     With ``record`` (an empty dict), the episode's arrays are put into it (see :data:`ROLLOUT_KEYS`).
+    The episode succeeds (and ends) once the success check has held ``success_hold`` steps in a row.
     """
     import torch
+
+    from fgo_studio.sim.rollout import SuccessHold
+
+    hold = SuccessHold(success_hold)
 
     obs = env.reset(seed=seed)
     missing = [k for k in obs_keys if k not in obs]
@@ -208,7 +220,7 @@ def rollout(env: Any, controller: Any, obs_keys: list[str], n_obs_steps: int, se
             if rec_on:
                 states.append(env.get_state())
                 eef.append(env.eef_pose()[0])
-            if info["success"]:
+            if hold.update(bool(info["success"])):
                 success = True
             if success or t >= max_steps:
                 break
@@ -240,7 +252,7 @@ def aggregate(episodes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
 
 def evaluate_policy(policy: Any, env: Any, seeds: list[int], baseline: str = "none", max_steps: int | None = None,
                     progress: Any = None, cancel: Any = None, rollout_dir: str | os.PathLike | None = None,
-                    rollout_rel: str = "") -> list[dict[str, Any]]:
+                    rollout_rel: str = "", success_hold: int = 1) -> list[dict[str, Any]]:
     """Roll out ``policy`` (wrapped by ``baseline``) once per seed; returns per-episode metrics.
 
     With ``rollout_dir``, each episode's arrays go to ``rollout_dir/seed_<seed:05d>.npz`` and its
@@ -256,7 +268,8 @@ def evaluate_policy(policy: Any, env: Any, seeds: list[int], baseline: str = "no
         if cancel is not None and cancel.cancelled:
             break
         record: dict[str, Any] | None = {} if rollout_dir is not None else None
-        out.append(rollout(env, controller, list(cfg.obs_shape_dict), cfg.n_obs_steps, s, steps, device=policy.device, record=record))
+        out.append(rollout(env, controller, list(cfg.obs_shape_dict), cfg.n_obs_steps, s, steps, device=policy.device, record=record,
+                           success_hold=success_hold))
         if record is not None:
             name = f"seed_{int(s):05d}.npz"
             save_rollout(Path(rollout_dir) / name, {**record, "chunk_offset": np.int64(cfg.n_obs_steps - 1)})
@@ -300,7 +313,7 @@ def run_eval(cfg: EvalConfig, cancel: Any = None, run_dir: str | os.PathLike | N
     more = [make_dataset_env(spec, obs_mode=obs_mode, model_seed=model_seed) for _ in range(min(cfg.batch_envs, len(seeds)) - 1)]
     results: dict[str, Any] = {"task": task, "obs_mode": obs_mode, "model_seed": model_seed,
                                **({"drop_static": spec.drop_static} if obs_mode == "pointcloud" else {}), "baseline": cfg.baseline, "seeds": seeds,
-                               "sampling_overrides": over,
+                               "sampling_overrides": over, "success_hold": cfg.success_hold,
                                "episodes": cfg.episodes, "device": str(device), "time": time.time(), "checkpoints": []}
     try:
         total = len(loaded) * len(seeds)
@@ -321,10 +334,10 @@ def run_eval(cfg: EvalConfig, cancel: Any = None, run_dir: str | os.PathLike | N
                     from trainers.evaluate.batched import evaluate_policy_batched
 
                     eps = evaluate_policy_batched(ck.policy, [env, *more], seeds, cfg.baseline, cfg.max_steps, progress=tick,
-                                                  cancel=cancel, rollout_dir=rdir, rollout_rel=rel)
+                                                  cancel=cancel, rollout_dir=rdir, rollout_rel=rel, success_hold=cfg.success_hold)
                 else:
                     eps = evaluate_policy(ck.policy, env, seeds, cfg.baseline, cfg.max_steps, progress=tick, cancel=cancel,
-                                          rollout_dir=rdir, rollout_rel=rel)
+                                          rollout_dir=rdir, rollout_rel=rel, success_hold=cfg.success_hold)
             agg = aggregate(eps)
             entry = {"checkpoint": str(path), "policy": ck.config.policy, "step": ck.extra.get("step"),
                      "uses_ema": ck.uses_ema, "aggregate": agg, "episodes": eps}

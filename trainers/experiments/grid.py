@@ -270,7 +270,7 @@ def run_grid(args: GridArgs) -> int:
     """Run (or resume) the grid, regenerate its tables; returns 0, or 1 when a cell failed."""
     from fgo_studio.atomic import atomic_write_text
     from trainers.experiments.cell import _code_version
-    from trainers.experiments.grid_tables import grid_markdown, read_grid
+    from trainers.experiments.grid_tables import grid_figures, grid_markdown, read_grid
 
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -281,8 +281,10 @@ def run_grid(args: GridArgs) -> int:
         groups = plan_groups(args, code)
         progress = Progress(out, _cells(groups))
         failures = (run_ray if args.backend == "ray" else run_local)(args, groups, out, progress)
-    atomic_write_text(out / "tables.md", grid_markdown(read_grid(out), out.name))
-    print(f"[grid] wrote {out / 'tables.md'}")
+    grid = read_grid(out)
+    atomic_write_text(out / "tables.md", grid_markdown(grid, out.name))
+    figures = grid_figures(grid, out) if grid.cells else []
+    print(f"[grid] wrote {out / 'tables.md'}" + (f" and {len(figures)} figures" if figures else ""))
     if args.publish:
         dest = Path(args.publish)
         n = len(publish(out, dest))

@@ -247,3 +247,42 @@ def index_row(grid: Grid, meta: dict[str, str]) -> str:
 
 
 INDEX_HEAD = ["| grid | protocol | tasks | cells | average success (%) |", "|---|---|---|---|---|"]
+
+
+def grid_figures(grid: Grid, folder: Path) -> list[Path]:
+    """Per task: ``success_vs_jerk_<task>.png`` (the trade-off, mean ± std over seeds),
+    ``success_vs_step_<task>.png`` (every periodic evaluation) and ``val_loss_<task>.png`` (one line
+    per training, mean over seeds) into ``folder``; returns the files written."""
+    from trainers.experiments.plots import plot_success_vs_step, plot_tradeoff, plot_val_loss
+
+    written = []
+    title = f"grid {grid.name}, protocol {grid.doc.get('protocol')}"
+    for t in grid.tasks:
+        methods = [m for m in grid.methods if _of(grid, t, m)]
+        points = []
+        for m in methods:
+            s, j = stat(grid, t, m, "success_rate"), stat(grid, t, m, "jerk_rms")
+            points.append({"method": _label(grid, m), "success_mean": s["mean"], "success_std": s["std"], "jerk_mean": j["mean"],
+                           "jerk_std": j["std"]})
+        written.append(plot_tradeoff(points, folder / f"success_vs_jerk_{t}.png", f"{t}, {title} (mean ± std over seeds)"))
+        curve = {}
+        for m in methods:
+            cs = _of(grid, t, m)
+            pts = []
+            for s in sorted({e["step"] for c in cs for e in c["evals"]}):
+                es = [e["aggregate"] for c in cs for e in c["evals"] if e["step"] == s]
+                sc, jr = over_seeds([a["success_rate"]["mean"] for a in es]), over_seeds([a["jerk_rms"]["mean"] for a in es])
+                pts.append({"step": s, "episodes": int(es[0]["success_rate"]["n"]), "success_mean": sc["mean"], "success_err": sc["std"],
+                            "jerk_mean": jr["mean"], "jerk_std": jr["std"], "jerk_err": jr["std"]})
+            curve[_label(grid, m)] = pts
+        written.append(plot_success_vs_step(curve, folder / f"success_vs_step_{t}.png", f"{t}, {title} (± std over seeds)"))
+        losses = {}
+        for m in methods:
+            by_step: dict[int, list[float]] = {}
+            for c in _of(grid, t, m):
+                for step, v in c.get("val_loss", []):
+                    by_step.setdefault(int(step), []).append(float(v))
+            steps = sorted(by_step)
+            losses[_label(grid, m)] = (steps, [sum(by_step[s]) / len(by_step[s]) for s in steps])
+        written.append(plot_val_loss(losses, folder / f"val_loss_{t}.png", f"{t}, {title} (mean over seeds)"))
+    return written

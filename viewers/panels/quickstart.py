@@ -68,8 +68,10 @@ class Speed:
         return base * batch_size / self.batch_size
 
 
-DEFAULT_SPEED = Speed(episode_s=4.0, step_s={"dp3": 0.22, "fgo": 0.25}, batch_size=32, job_start_s=20.0, eval_s=45.0)
-"""Measured on this project's 2-core CPU (docs/notebook/2026-12-18-quickstart-budget.md)."""
+DEFAULT_SPEED = Speed(episode_s=4.0, step_s={"dp3": 0.23, "fgo": 0.26}, batch_size=32, job_start_s=20.0, eval_s=45.0)
+"""This project's 2-core CPU, one torch thread (docs/notebook/2026-12-18-quickstart-budget.md): the
+step and episode times are CPU seconds measured on the shared machine (an idle core's wall time);
+the job start and the final 5-episode evaluation are estimates from earlier notes."""
 
 
 @dataclass(frozen=True)

@@ -4,6 +4,8 @@
   dataset (point clouds and low-dim keys), then a cpu-small DP3 and a cpu-small FGO training
   job train on it (low-dim observations on a CPU). The chain is kept in the job names
   (``qs-<stamp>-data`` → ``qs-<stamp>-dp3``, ``qs-<stamp>-fgo``), so it continues after a restart.
+  Its budget, live estimate (from the speeds its jobs measure) and closing summary line come from
+  :mod:`viewers.panels.quickstart`.
 - **New training job**: the fields of :class:`~trainers.train.config.TrainConfig`, validated by
   its own checks (the error names the field and the value).
 - **Jobs**: every job under ``workspace/runs`` (train, eval, render, generate; also those started
@@ -395,6 +397,10 @@ class TrainPanel(Panel):
         if not stamps:
             return
         was = getattr(self, "quickstart", None)
+        if was is not None and was.done and was.stamp == stamps[-1] and all(
+                (self.records[i].state if i in self.records else "waiting") == was.states[k]
+                for k, i in (("data", f"qs-{was.stamp}-data"), ("dp3", f"qs-{was.stamp}-dp3"), ("fgo", f"qs-{was.stamp}-fgo"))):
+            return  # ended and unchanged: no need to walk its folders for the disk again
         prog = progress(stamps[-1], self.records, self.tracks, base=load_speed(self.ctx.runs_dir))
         self.quickstart = prog
         if not prog.done:

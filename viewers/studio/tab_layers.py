@@ -110,10 +110,12 @@ class TabLayers:
             if p.title not in self.frames or not getattr(p, "draws", p.title in DRAWING_TABS):
                 continue
             with p.tab:
-                b = gui.add_button("Clear drawings", hint=f"Hide this tab's paths and point clouds (under {layer_root(p.title)}) "
+                b = gui.add_button("Clear drawings", color="gray", hint=f"Hide this tab's paths and point clouds (under {layer_root(p.title)}) "
                                                            "until it draws them again.")
             b.on_click(lambda _e, t=p.title: self.clear(t))
             self.clear_buttons[p.title] = b
+        if self.titles:  # a page opens on the first tab: show its layer (the scene is shared by all pages)
+            self.server.on_client_connect(lambda _client: self.show(self.titles[0]))
 
     def show(self, title: str) -> None:
         """Show the layer of tab ``title`` and hide every other tab's (unknown titles are ignored)."""

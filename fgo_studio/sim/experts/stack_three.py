@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from fgo_studio.sim.experts.base import Phase, ScriptedExpert, body_pos, body_R, yaw_of
 
@@ -12,26 +13,31 @@ CARRY_ABOVE = 0.14
 """Height [m] of the eef above the support's centre while carrying over it."""
 
 
-NEIGHBOUR_RADIUS = 0.12
-"""Cubes nearer than this [m] to the one being grasped are kept off the fingers' closing axis."""
+FINGER_REACH = 0.06
+"""Farthest point [m] of an open finger from the grasp centre along the closing axis (the
+Panda's fingers open about 8 cm, plus the finger's own thickness)."""
+FINGER_HALF_WIDTH = 0.012
+"""Half width [m] of a finger across the closing axis, with a few mm of margin."""
 
 
-def clear_grasp_yaw(cube_yaw: float, cube_xy: np.ndarray, others_xy: list[np.ndarray]) -> float:
+def clear_grasp_yaw(cube_yaw: float, cube_xy: np.ndarray, others: list[tuple[np.ndarray, float]]) -> float:
     """Closing-axis heading [rad] for a top-down grasp of a cube with yaw ``cube_yaw`` at
-    ``cube_xy`` ``(2,)`` [m]: of the cube's two face normals, the one farther (in angle) from
-    every neighbour within :data:`NEIGHBOUR_RADIUS` (``others_xy``, each ``(2,)`` [m]).
+    ``cube_xy`` ``(2,)`` [m]: of the cube's two face normals, the one whose open fingers overlap
+    the neighbouring cubes least. ``others`` holds ``(xy (2,) [m], half side [m])`` per neighbour,
+    each taken as its bounding circle; a finger is the strip from 2 cm to :data:`FINGER_REACH`
+    along the axis (either side), :data:`FINGER_HALF_WIDTH` across. Ties keep ``cube_yaw``.
 
     With the fingers open 8 cm across a 4 cm cube, a neighbour on the closing axis 5-7 cm away
-    is under a finger (seed 3: the finger sat on cube B and the descent stalled)."""
+    is under a finger (seed 3: a finger sat on cube B and the descent stalled)."""
     best, best_cost = cube_yaw, np.inf
     for yaw in (cube_yaw, cube_yaw + np.pi / 2):
         u = np.array([np.cos(yaw), np.sin(yaw)])
         cost = 0.0
-        for o in others_xy:
-            d = np.asarray(o, np.float64) - np.asarray(cube_xy, np.float64)
-            n = float(np.linalg.norm(d))
-            if 1e-9 < n < NEIGHBOUR_RADIUS:
-                cost = max(cost, abs(float(d @ u)) / n)
+        for xy, half in others:
+            d = np.asarray(xy, np.float64) - np.asarray(cube_xy, np.float64)
+            along, perp, r = abs(float(d @ u)), abs(float(d[0] * u[1] - d[1] * u[0])), half * np.sqrt(2)
+            if along - r < FINGER_REACH:
+                cost = max(cost, (r + FINGER_HALF_WIDTH) - perp)
         if cost < best_cost - 1e-9:
             best, best_cost = yaw, cost
     return float(best)
@@ -63,11 +69,17 @@ class StackThreeExpert(ScriptedExpert):
 
         def grasp_R(env):
             def turn():
-                others = [body_pos(env, self.bodies[c])[:2] for c in "ABC" if c != obj]
+                others = [(body_pos(env, self.bodies[c])[:2], self.half[c]) for c in "ABC" if c != obj]
                 yaw = clear_grasp_yaw(yaw_of(body_R(env, body)), body_pos(env, body)[:2], others)
                 return self.top_down_R(yaw, period=np.pi)
 
             return self.remember(f"R{tag}", turn)
+
+        def square_to_grasp(s, env):
+            # the turn (up to 90°, 1 s at max_rot_speed) outlasts the approach; descending while
+            # still turning swept a finger over the cube (seed 3: it pushed C 1.6 cm)
+            err = Rotation.from_matrix(grasp_R(env) @ env.eef_pose()[1].T).magnitude()
+            return bool(err < np.radians(4.0))
 
         def above(s, env):
             return body_pos(env, body) + [0, 0, 0.08], grasp_R(env)
@@ -91,7 +103,7 @@ class StackThreeExpert(ScriptedExpert):
             return np.array([b[0], b[1], b[2] + 0.15]), grasp_R(env)
 
         return [
-            Phase(f"approach {obj}", above, -1.0, tol=0.015),
+            Phase(f"approach {obj}", above, -1.0, tol=0.015, done=square_to_grasp),
             Phase(f"descend {obj}", at, -1.0, tol=0.008),
             Phase(f"grasp {obj}", at, 1.0, tol=0.02, wait=6),
             Phase(f"lift {obj}", lift, 1.0, tol=0.02),
