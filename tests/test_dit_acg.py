@@ -97,6 +97,17 @@ def test_per_row_identity_in_one_pass_equals_two_passes():
     torch.testing.assert_close(mixed[1], inc[1], atol=1e-6, rtol=0)
 
 
+@pytest.mark.parametrize("layers", [(2, 5), (1,), (6,), ()])
+def test_a_pair_pass_equals_the_plain_and_the_incoherent_pass(layers):
+    net = _net()
+    x, k, cond = _inputs()
+    pair = net(x, k, cond, incoherent_layers=layers, pair=True)  # blocks before min(layers) run once
+    assert pair.shape == (2 * B, N, DA)
+    # float rounding of GEMMs over another batch size only (outputs are O(1); a wrong branch is off by > 1e-3)
+    torch.testing.assert_close(pair[:B], net(x, k, cond), atol=2e-5, rtol=0)
+    torch.testing.assert_close(pair[B:], net(x, k, cond, incoherent_layers=layers), atol=2e-5, rtol=0)
+
+
 def test_bad_network_input_is_named():
     net = _net()
     x, k, cond = _inputs()
@@ -174,12 +185,12 @@ def test_one_pass_per_step_and_w0_is_exactly_the_plain_dit():
     calls = {}
     for name, p in (("dit", dit), ("acg0", acg0), ("acg", acg)):
         calls[name] = []
-        p.unet.register_forward_hook(lambda m, i, o, c=calls[name]: c.append(i[0].shape[0]))
+        p.unet.register_forward_hook(lambda m, i, o, c=calls[name]: c.append(o.shape[0]))  # rows predicted
     a = dit.predict_action(obs, initial_noise=noise).action_pred
     b = acg0.predict_action(obs, initial_noise=noise).action_pred
     acg.predict_action(obs, initial_noise=noise)
     assert torch.equal(a, b)
-    assert calls == {"dit": [1] * 10, "acg0": [1] * 10, "acg": [2] * 10}  # ACG: one pass of 2B rows per step
+    assert calls == {"dit": [1] * 10, "acg0": [1] * 10, "acg": [2] * 10}  # ACG: one pass, both predictions, per step
     tr = acg0.predict_action(obs, initial_noise=noise, trace=True).trace  # display-only incoherent branch
     assert tr.steps[0].evaluated == ("fine",) and tr.weights == [1.0] * 10
     np.testing.assert_array_equal(tr.final_action, a.numpy())

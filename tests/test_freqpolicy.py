@@ -162,7 +162,6 @@ def test_loss_weight_switch_and_one_batch_overfit():
     assert float(q.compute_loss(tiny_batch(4))) == pytest.approx(1.0)
 
     p = tiny_freq(seed=1)
-    torch.set_num_threads(1)
     batch = tiny_batch(8)
     opt = torch.optim.AdamW(p.parameters(), lr=2e-3)
     g = torch.Generator().manual_seed(0)

@@ -47,6 +47,9 @@ def test_protocols():
     assert [paper.demos_for(t) for t in ("lift", "can", "square", "stack")] == [20, 50, 40, 40]  # the paper's table of tasks
     assert all(cpu.demos_for(t) == spec.demos for t, spec in TASKS.items()) and get_protocol("smoke").demos_for("square") == 2
     assert (paper.epochs, paper.batch_size, paper.evals, paper.episodes, paper.select) == (3000, 512, 5, 50, "best")
+    from fgo_studio.sim.rollout import PAPER_SUCCESS_HOLD
+
+    assert paper.success_hold == cpu.success_hold == PAPER_SUCCESS_HOLD == 11 and get_protocol("smoke").success_hold == 1
     assert paper.train_steps(7) == 21000 and cpu.train_steps(7) == 6000
     assert eval_steps(21000, 5) == [4200, 8400, 12600, 16800, 21000] and eval_steps(40, 2) == [20, 40]
     assert eval_steps(6001, 3) == [2000, 4000, 6001] and eval_steps(2, 5) == [1, 2]

@@ -115,9 +115,10 @@ def test_tasks_come_from_one_table():
     from fgo_studio.sim.experts.square import SquareExpert
     from fgo_studio.sim.tasks import TASKS, get_task, task_names
 
-    assert task_names() == tuple(TASKS) == ("lift", "stack", "can", "square")
+    assert task_names() == tuple(TASKS) == ("lift", "stack", "can", "square", "stack_three")
     assert expert_tasks() == task_names() and expert_class("square") is SquareExpert
-    assert {n: get_task(n).demos for n in task_names()} == {"lift": 20, "stack": 40, "can": 50, "square": 40}  # paper, appendix
+    assert {n: get_task(n).demos for n in task_names()} == {"lift": 20, "stack": 40, "can": 50, "square": 40,
+                                                            "stack_three": 50}  # paper, appendix
     with pytest.raises(ConfigError, match="unknown task 'nope'"):
         get_task("nope")
 

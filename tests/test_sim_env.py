@@ -181,8 +181,9 @@ def test_noisy_actions_have_more_high_frequency_energy(low_env):
     assert hf(noisy) > 5 * hf(clean)
 
 
-CLEAN_SUCCESS = {"square": 0.90}
-"""Clean success targets below the default 95 % (the nut must pass a peg with 7 mm clearance)."""
+CLEAN_SUCCESS = {"square": 0.90, "stack_three": 0.90}
+"""Clean success targets below the default 95 % (Square: the nut must pass a peg with 7 mm
+clearance; Stack Three: two pick-and-places in one episode, issue #24's target)."""
 
 
 @pytest.mark.slow

@@ -131,6 +131,19 @@ def test_generate_writes_a_stack_three_dataset_with_point_clouds(tmp_path):
     front = ep["point_cloud_frontview"]
     assert front.shape[1:] == (128, 3) and ep["point_cloud_robot0_eye_in_hand"].shape[1:] == (128, 3)
     assert ep["object_state"].shape[1] == 36 and len(front) == len(ep["action"])
-    # the first frame's cloud has points on cube B (green, 5 cm) where the state puts it
-    b0 = ep["object_state"][0, 7:10]
-    assert np.min(np.linalg.norm(front[0] - b0, axis=1)) < 0.035
+    # the first frame's clouds have points on cube B (5 cm) where the state puts it, and none
+    # outside the crop box
+    both = np.concatenate([front[0], ep["point_cloud_robot0_eye_in_hand"][0]])
+    assert np.min(np.linalg.norm(both - ep["object_state"][0, 7:10], axis=1)) < 0.035
+    lo, hi = get_task("stack_three").crop_box
+    assert np.all((both >= lo - 1e-6) & (both <= hi + 1e-6))
+
+
+def test_bench_sim_covers_stack_three(capsys):
+    from fgo_studio.sim.bench import main
+
+    assert main(["--task", "stack_three", "--steps", "3", "--episodes", "0", "--json"], prog="fgo-studio bench sim") == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["task"] == "stack_three" and res["n_points"] == 512
+    assert res["steps_per_s_no_render"] > 0 and res["steps_per_s_pointcloud"] > 0
+    assert all(res["per_camera"][c]["points_in_box"] > 512 for c in ("frontview", "robot0_eye_in_hand"))

@@ -58,7 +58,7 @@ def test_a_job_from_the_cli_shows_up(app, page):
 def test_quickstart_then_form_training_with_live_loss_and_cancel(app, page):
     train, inspect = app.panel("Train"), app.panel("Inspect")
     assert not inspect.fgo_picker.candidates()
-    set_input(page, train.qs_episodes, "Demonstrations", "2", 2)
+    set_input(page, train.qs_episodes, "Demos", "2", 2)
     set_input(page, train.qs_steps, "Steps per policy", "4", 4)
     press(page, "Start Quickstart")
 

@@ -20,8 +20,8 @@ ACG (action coherence guidance): in the "incoherent" pass the self-attention of 
 is replaced by identity attention, each token attending only to itself, so the attention's
 output is ``proj(V)`` (the authors' ``force_identity_attn``). Blocks are numbered from **1**, as
 in the paper ("blocks 4, 5 and 6 of 12"; the authors' code lists the 0-based ``[3, 4, 5]``).
-``incoherent_rows`` limits that to some rows of the batch, so the coherent and incoherent
-predictions run as one pass of 2B rows.
+``incoherent_rows`` limits that to some rows of the batch, and ``pair=True`` returns both
+predictions of a batch from one pass (2B rows from the first incoherent block on).
 """
 
 from __future__ import annotations
@@ -170,8 +170,9 @@ class DiTNoiseNet(nn.Module):
         f: torch.Tensor | None = None,
         incoherent_layers: Collection[int] = frozenset(),
         incoherent_rows: torch.Tensor | None = None,
+        pair: bool = False,
     ) -> torch.Tensor:
-        """Network output ``(B, N, Da)``.
+        """Network output ``(B, N, Da)`` (``(2B, N, Da)`` with ``pair``).
 
         Args:
             x: ``(B, N, Da)`` noisy chunk ``x_k`` in normalised units.
@@ -182,15 +183,27 @@ class DiTNoiseNet(nn.Module):
                 pass); empty = the plain network.
             incoherent_rows: optional ``(B,)`` bool: only these rows take identity attention
                 (None = every row), so one pass computes coherent and incoherent rows together.
+            pair: ACG's two predictions from one pass: rows ``[0, B)`` of the output are the
+                coherent (plain) and rows ``[B, 2B)`` the incoherent prediction of the same inputs.
+                The blocks before the first of ``incoherent_layers`` compute the same for both, so
+                they run once on B rows; the batch doubles there (same values as two passes).
         """
         if f is not None:
             raise ValueError("DiTNoiseNet has no cut-off input; f must be None")
         layers = self.check_layers(incoherent_layers) if incoherent_layers else frozenset()
         if k.ndim == 0:
             k = k.expand(x.shape[0])
+        if pair and incoherent_rows is not None:
+            raise ValueError("pair=True sets the incoherent rows itself (the second half); pass no incoherent_rows")
         identity: torch.Tensor | bool = True if incoherent_rows is None else incoherent_rows.to(x.device, torch.bool)
+        split = min(layers) if (pair and layers) else self.n_layers + 1  # the first block where the rows double
         c = torch.cat([cond, self.step_encoder(k)], dim=-1)
         h = self.input_encoder(x) + self.pos_embed
         for i, block in enumerate(self.blocks, start=1):
+            if i == split:
+                b = h.shape[0]
+                h, c = torch.cat([h, h]), torch.cat([c, c])
+                identity = torch.arange(2 * b, device=h.device) >= b
             h = block(h, c, identity if i in layers else False)
-        return self.output_decoder(self.head(h, c))
+        out = self.output_decoder(self.head(h, c))
+        return torch.cat([out, out]) if pair and not layers else out

@@ -4,9 +4,10 @@ Trained exactly as DiT-Policy (the same loss and network; ACG changes only sampl
 reverse step the network predicts ``x̂0`` twice from the same ``x_t``: the coherent ``p`` (the
 plain network) and the incoherent ``p_ic`` (self-attention replaced by identity in the blocks
 ``settings.incoherent_layers``), and the step uses ``(1 + w)·p − w·p_ic``
-(:class:`fgo_studio.methods.acg_dit.ACGSettings`). Both run as one pass of 2B rows, the second
-half with identity attention (``DiTNoiseNet(..., incoherent_rows=...)``); ``w = 0`` runs the plain
-network alone, one pass of B rows.
+(:class:`fgo_studio.methods.acg_dit.ACGSettings`). Both run as one network pass
+(``DiTNoiseNet(..., pair=True)``): the blocks before the first incoherent one on B rows (the two
+predictions agree there), the rest on 2B rows, the second half with identity attention;
+``w = 0`` runs the plain network alone, one pass of B rows.
 
 Trace (the contract of has_branches methods): ``output_base`` = ``p_ic`` ("incoherent"),
 ``output_fine`` = ``p`` ("coherent"), ``weight`` = ``1 + w``, so ``output`` =
@@ -31,11 +32,10 @@ class ACGDiTPolicy(DiTPolicy):
         return [(t, self.cfg.horizon, 1.0 + float(self.cfg.settings.guidance_weight)) for t in timesteps]
 
     def coherent_and_incoherent(self, x_t: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(p, p_ic)``, each ``(B, N, Da)``, from one network pass of 2B rows."""
+        """``(p, p_ic)``, each ``(B, N, Da)``, from one network pass: B rows up to the first
+        incoherent block (both predictions are the same there), 2B rows from it on."""
         b = x_t.shape[0]
-        rows = torch.arange(2 * b, device=x_t.device) >= b  # the second half is incoherent
-        out = self.unet(torch.cat([x_t, x_t]), t.expand(2 * b), cond.repeat(2, 1), None,
-                        incoherent_layers=self.cfg.settings.incoherent_layers, incoherent_rows=rows)
+        out = self.unet(x_t, t.expand(b), cond, None, incoherent_layers=self.cfg.settings.incoherent_layers, pair=True)
         p, p_ic = out.split(b, dim=0)
         return p, p_ic
 

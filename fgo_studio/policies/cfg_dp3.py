@@ -52,10 +52,9 @@ class CFGDP3Policy(DiffusionPolicy):
     # ---------------------------------------------------------------- training
     def _training_condition(self, cond: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
         """``cond (B, C)`` with each row replaced by ``∅`` with probability ``p_uncond`` (one uniform
-        draw per row from ``generator``); gradients reach ``∅`` through the replaced rows."""
+        draw per row from ``generator``); gradients reach ``∅`` through the replaced rows. ``∅`` is in
+        the graph even when no row is replaced (a zero gradient), so DDP sees every parameter used."""
         p = float(self.cfg.settings.p_uncond)
-        if p <= 0.0:
-            return cond
         drop = torch.rand((cond.shape[0],), generator=generator, device=cond.device) < p
         return torch.where(drop[:, None], self.null_cond.to(cond.dtype)[None, :], cond)
 

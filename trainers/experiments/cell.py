@@ -276,7 +276,7 @@ def run_group(group: dict[str, Any]) -> dict[str, Any]:
                                   f"{eval_steps(steps, protocol.evals)}); the run folder was trained otherwise")
             ecfg = EvalConfig(checkpoints=(str(ck),), episodes=protocol.episodes, seed=seed, baseline=spec.baseline,
                               out=str(cdir / "evals" / f"step_{step:07d}.json"), task=task, device=device, threads=threads,
-                              max_steps=protocol.max_steps, **({"batch_envs": int(group["eval_batch"])}
+                              max_steps=protocol.max_steps, success_hold=protocol.success_hold, **({"batch_envs": int(group["eval_batch"])}
                                                                if int(group.get("eval_batch", 1)) > 1 else {}))
             r = _finished_eval(Path(ecfg.out), ecfg)
             if r is None:
@@ -292,7 +292,7 @@ def run_group(group: dict[str, Any]) -> dict[str, Any]:
             "baseline": spec.baseline, "label": spec.label, "seed": seed, "protocol": protocol.name,
             "protocol_settings": protocol.to_dict(), "code": group.get("code") or _code_version(), "host": host,
             "demos": protocol.demos_for(task), "data_seed": data_seed, "train_steps": steps, "dataset": str(data), "run": str(run),
-            "episode_seeds": list(range(seed, seed + protocol.episodes)),
+            "episode_seeds": list(range(seed, seed + protocol.episodes)), "eval_batch": int(group.get("eval_batch", 1)),
             "evals": [{k: e[k] for k in ("step", "checkpoint", "aggregate")} for e in evals],
             "selected_step": chosen["step"], "aggregate": chosen["aggregate"], "episodes": chosen["episodes"],
             "val_loss": val,

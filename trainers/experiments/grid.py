@@ -231,7 +231,8 @@ def run_ray(args: GridArgs, groups: list[dict[str, Any]], out: Path, progress: P
     if args.address:
         ray.init(address=args.address, **kw)
     else:
-        ray.init(num_cpus=args.parallel * cpus, num_gpus=1 if args.gpus_per_cell else 0, _node_ip_address="127.0.0.1",
+        # address="local": always a new instance, never a cluster another `ray start` left on this machine
+        ray.init(address="local", num_cpus=args.parallel * cpus, num_gpus=1 if args.gpus_per_cell else 0, _node_ip_address="127.0.0.1",
                  object_store_memory=128 * 1024 ** 2, **kw)
     failures: list[str] = []
     try:

@@ -198,7 +198,10 @@ def grid_markdown(grid: Grid, title: str | None = None, rel: str | None = None, 
     lines += ["", "## Cost and per seed", "",
               "Training time is the wall time of the training (all attempts of a resumed run), mean over seeds; cells that "
               "share a training (a method and its post-hoc smoothers) show the same one. Latency is the mean time of one "
-              "controller call (one chunk) in the evaluation, mean over seeds.", "",
+              "controller call (one chunk) in the evaluation, mean over seeds"
+              + (f" (episodes evaluated at once: {', '.join(map(str, batches))}; above 1 the latency is that of one batched "
+                 "call for all of them)" if (batches := sorted({int(c.get('eval_batch', 1)) for c in grid.cells})) != [1] else "")
+              + ".", "",
               "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for t in tasks:
         for m in methods:

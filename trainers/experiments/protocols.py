@@ -20,10 +20,9 @@ Torch-free (``--help`` and the tables load it).
 - ``smoke``: a tiny grid for tests and a first try: 2 low-dim demonstrations, a tiny network,
   40 steps at batch 4, two evaluations of 2 episodes capped at 16 control steps.
 
-Success rule (all protocols): an episode succeeds at the first control step where the task's
-success check holds (``trainers.evaluate.runner.rollout``); robosuite's own runners in the
-authors' code require the success to hold for several steps, which this evaluation runner does
-not implement (docs/grid.md).
+Success rule: ``paper`` and ``cpu`` count an episode as a success once the task's check has
+held 11 consecutive control steps (robosuite's ``task_completion_hold_count`` as the authors' code
+uses it, ``fgo_studio.sim.rollout.PAPER_SUCCESS_HOLD``); ``smoke`` at the first step it holds.
 """
 
 from __future__ import annotations
@@ -33,6 +32,9 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from fgo_studio.errors import ConfigError
+
+PAPER_SUCCESS_HOLD = 11
+"""Mirror of ``fgo_studio.sim.rollout.PAPER_SUCCESS_HOLD`` (that module imports numpy; this one stays light)."""
 
 
 @dataclass(frozen=True)
@@ -64,6 +66,9 @@ class Protocol:
     """Episodes per evaluation; episode i of training seed s uses seed s + i (the same for every method)."""
     max_steps: int | None = None
     """Cap on control steps per episode (None = the task's episode length)."""
+    success_hold: int = 1
+    """Consecutive control steps the task's success check must hold for an episode to succeed
+    (``EvalConfig.success_hold``); the paper's 11 is ``fgo_studio.sim.rollout.PAPER_SUCCESS_HOLD``."""
     down_dims: tuple[int, ...] | None = None
     """Override the preset's U-Net widths (the smoke protocol's tiny network)."""
     num_inference_steps: int | None = None
@@ -78,7 +83,7 @@ class Protocol:
             v = getattr(self, k)
             if v is not None and v < 1:
                 raise ConfigError(f"protocol {self.name!r}: {k} must be >= 1, got {v}")
-        for k in ("batch_size", "evals", "episodes", "val_every_fraction"):
+        for k in ("batch_size", "evals", "episodes", "val_every_fraction", "success_hold"):
             if getattr(self, k) < 1:
                 raise ConfigError(f"protocol {self.name!r}: {k} must be >= 1, got {getattr(self, k)}")
 
@@ -108,11 +113,13 @@ def eval_steps(train_steps: int, evals: int) -> list[int]:
 
 PROTOCOLS: dict[str, Protocol] = {p.name: p for p in (
     Protocol("paper", "The paper's protocol: the registry's demonstrations per task, point clouds, paper network, "
-             "3000 epochs at batch 512, evaluated every 600 epochs, best checkpoint, 50 episodes.",
-             obs="pointcloud", epochs=3000, batch_size=512, preset="paper", evals=5, select="best", episodes=50),
+             "3000 epochs at batch 512, evaluated every 600 epochs, best checkpoint, 50 episodes, 11-step success hold.",
+             obs="pointcloud", epochs=3000, batch_size=512, preset="paper", evals=5, select="best", episodes=50,
+             success_hold=PAPER_SUCCESS_HOLD),
     Protocol("cpu", "A 2-core CPU budget: the registry's demonstrations per task, point clouds, cpu-small network, "
-             "6000 steps at batch 64, three periodic evaluations, best checkpoint, 50 episodes.",
-             obs="pointcloud", steps=6000, batch_size=64, preset="cpu-small", evals=3, select="best", episodes=50),
+             "6000 steps at batch 64, three periodic evaluations, best checkpoint, 50 episodes, 11-step success hold.",
+             obs="pointcloud", steps=6000, batch_size=64, preset="cpu-small", evals=3, select="best", episodes=50,
+             success_hold=PAPER_SUCCESS_HOLD),
     Protocol("smoke", "A tiny grid for tests: 2 low-dim demonstrations, a tiny network, 40 steps at batch 4, "
              "two evaluations of 2 episodes capped at 16 control steps, best checkpoint.",
              obs="lowdim", demos=2, steps=40, batch_size=4, preset="cpu-small", evals=2, select="best", episodes=2,

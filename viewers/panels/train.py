@@ -136,7 +136,8 @@ class TrainPanel(Panel):
                 "(point clouds and low-dim keys), then train both (preset cpu-small, low-dim observations) as "
                 "background jobs. They keep running if the page or the studio is closed.")
             # no min/max: viser would clamp a bad value without a word; checked in _update_estimate
-            self.qs_episodes = gui.add_number("Demonstrations", initial_value=QUICKSTART_EPISODES, step=1)
+            self.qs_episodes = gui.add_number("Demos", initial_value=QUICKSTART_EPISODES, step=1,  # "Demonstrations" wraps mid-word
+                                              hint="Noisy scripted Lift demonstrations to generate (1 to 500).")
             self.qs_steps = gui.add_number("Steps per policy", initial_value=QUICKSTART_STEPS, step=1)
             self.qs_estimate = gui.add_markdown("")
             self.qs_summary = gui.add_markdown("")  # the last Quickstart's closing line
@@ -266,7 +267,7 @@ class TrainPanel(Panel):
     def _quickstart_clicked(self) -> None:
         from viewers.widgets.numbers import checked_int
 
-        self.start_quickstart(checked_int(self.qs_episodes.value, "Demonstrations", 1, 500),
+        self.start_quickstart(checked_int(self.qs_episodes.value, "Demos", 1, 500),
                               checked_int(self.qs_steps.value, "Steps per policy", 1, 200_000))
 
     def _chain(self, recs: list[Any]) -> None:
@@ -380,7 +381,7 @@ class TrainPanel(Panel):
         if getattr(self, "quickstart", None) is not None and not self.quickstart.done:
             return  # a running Quickstart's live estimate is shown (_update_quickstart)
         try:
-            eps = checked_int(self.qs_episodes.value, "Demonstrations", 1, 500)
+            eps = checked_int(self.qs_episodes.value, "Demos", 1, 500)
             steps = checked_int(self.qs_steps.value, "Steps per policy", 1, 200_000)
         except ConfigError as e:
             self.qs_estimate.content = f"**Error:** {md_escape(str(e))}"

@@ -15,7 +15,8 @@ has no callback. The studio therefore adds a bridge: one button per tab labelled
 click of a ``[role=tab]`` element, clicks the hidden button of that tab. The script is the
 ``onerror`` of an image in an :meth:`add_html` element (viser renders HTML with
 ``innerHTML``, which runs no ``<script>``). The button's ``on_click`` is an ordinary viser
-event, so the layer switches on the server and every connected browser shows the same layer.
+event, so the layer switches on the server and every connected browser shows the same layer
+(the scene is shared); a page that connects opens on the first tab, so its layer is shown then.
 
 **Clear.** Every tab with a layer gets a "Clear drawings" button at the bottom: it hides the
 layer's point clouds and line segments (not Record's gizmo or target frame) until the panel
