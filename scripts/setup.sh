@@ -22,5 +22,6 @@ PY=${PYTHON:-python3}
 .venv/bin/python -m pip install -q --upgrade pip
 # torch first: the CPU build of 2.13.0 is on disk on the project's machines.
 .venv/bin/python -c "import torch" 2>/dev/null || .venv/bin/python -m pip install -q "torch==2.13.0"
-.venv/bin/python -m pip install -q -e ".[test]"
+# ray: the benchmark grid's optional executor (its slow test starts a local 2-CPU instance).
+.venv/bin/python -m pip install -q -e ".[test,ray]"
 echo "[setup] done: $(.venv/bin/python -c 'import torch, mujoco, robosuite; print("torch", torch.__version__, "mujoco", mujoco.__version__, "robosuite", robosuite.__version__)' 2>/dev/null | tail -1)"

@@ -32,7 +32,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import tyro
 
@@ -59,7 +59,8 @@ class GridArgs:
     dp3+lowpass4, dp3+lowpass8, dp3+ensemble. Table order; the first is the reference."""
     seeds: tuple[int, ...] = PAPER_SEEDS
     """Training seeds (the paper: 0 1 2)."""
-    backend: Literal["local", "ray"] = "local"
+    backend: Annotated[Literal["local", "ray"], tyro.conf.arg(aliases=("--executor",))] = "local"
+    """Where cells run: local jobs (default) or Ray tasks (--executor ray is the same flag)."""
     address: str | None = None
     """--backend ray: address of an existing Ray cluster (default: start a local instance on 127.0.0.1)."""
     parallel: int = 2
