@@ -178,11 +178,12 @@ class PolicyConfig:
         if hasattr(self.settings, "validate"):
             self.settings.validate(self)
 
-    def with_method(self, policy: str, settings: Any = None) -> "PolicyConfig":
-        """A copy for method ``policy`` (same shapes, sizes and scheduler) with ``settings`` (default: its defaults)."""
-        from fgo_studio.methods import settings_class
+    def with_method(self, policy: str, settings: Any = None, preset: str = "cpu-small") -> "PolicyConfig":
+        """A copy for method ``policy`` (same shapes, sizes and scheduler) with ``settings``
+        (default: the method's settings for ``preset``)."""
+        from fgo_studio.methods import default_settings
 
-        return dataclasses.replace(self, policy=policy, settings=settings if settings is not None else settings_class(policy)())
+        return dataclasses.replace(self, policy=policy, settings=settings if settings is not None else default_settings(policy, preset))
 
     @property
     def obs_shape_dict(self) -> dict[str, tuple[int, ...]]:

@@ -76,7 +76,8 @@ def test_quickstart_then_form_training_with_live_loss_and_cancel(app, page):
     summary = train.qs_summary.content
     assert "**DP3** success" in summary and "**FGO** success" in summary and "checkpoints/latest.pt" in summary
     assert train.quickstart.done and train.quickstart.disk > 0 and "disk " in summary
-    assert page.get_by_text("Open Inspect", exact=False).count() >= 1
+    wait_until(lambda: page.get_by_text("to compare their denoising", exact=False).count() >= 1, timeout=60,
+               what="the summary line in the page")
     # Inspect lists the new checkpoints without a reload
     wait_until(lambda: any(qs["fgo"].id in o for o in inspect.fgo_picker.dropdown.options), what="Inspect to list the checkpoints")
     assert any(qs["dp3"].id in o for o in inspect.dp3_picker.dropdown.options)

@@ -176,10 +176,9 @@ def parse_settings(method: str, pairs: Iterable[str], base: Any = None) -> Any:
     return dataclasses.replace(base, **values) if values else base
 
 
-def settings_hint(method: str) -> str:
-    """One line for forms: ``method``'s settings as ``NAME=DEFAULT`` pairs (what ``--settings`` takes)."""
-    cls = settings_class(method)
-    d = dataclasses.asdict(cls())
+def settings_hint(method: str, preset: str = "cpu-small") -> str:
+    """One line for forms: ``method``'s settings as ``NAME=DEFAULT`` pairs for ``preset`` (what ``--settings`` takes)."""
+    d = dataclasses.asdict(default_settings(method, preset))
     if not d:
         return f"{method} has no settings of its own."
     pairs = " ".join(f"{k}={','.join(map(str, v)) if isinstance(v, (list, tuple)) else v}" for k, v in d.items())

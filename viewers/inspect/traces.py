@@ -156,7 +156,7 @@ def make_untrained(policy: str, obs_shapes: Mapping[str, tuple[int, ...]], actio
     from fgo_studio.policies import make_policy
 
     if like is not None:
-        cfg = like.with_method(policy)
+        cfg = like.with_method(policy, preset=preset)
     else:
         cfg = make_policy_config(policy, dict(obs_shapes), action_dim, preset=preset)
     state = torch.random.get_rng_state()

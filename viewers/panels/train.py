@@ -160,8 +160,9 @@ class TrainPanel(Panel):
             self.f_settings = gui.add_text("Method settings", initial_value="", hint=settings_hint(DEFAULT_METHOD))
 
             @self.f_policy.on_update
+            @self.f_preset.on_update
             def _(_event) -> None:
-                self.f_settings.hint = settings_hint(self.f_policy.value)
+                self.f_settings.hint = settings_hint(self.f_policy.value, self.f_preset.value)
             self.f_nproc = gui.add_number("Processes", initial_value=1, min=1, max=64, step=1,
                                           hint="> 1 trains under torchrun with DistributedDataParallel.")
             self.f_name = gui.add_text("Job name", initial_value="", hint="Folder name under runs/ (empty: generated).")
