@@ -145,6 +145,7 @@ register_method(MethodInfo(
 register_method(MethodInfo(
     "freqpolicy", "fgo_studio.policies.freqpolicy:FreqPolicy", "FreqPolicy", (230, 140, 20),
     settings="fgo_studio.methods.freqpolicy:FreqPolicySettings",
+    extra=(("trace_steps", "ladder"),),  # one trace step per ladder iteration (viewers.inspect.ladder)
     description="FreqPolicy on the DP3 encoder: a masked transformer and a per-token diffusion head fill the chunk over DCT cut-offs 0, 5, 10, 16.",
     paper="Zhong, Liu et al. 2025, FreqPolicy (the authors' baseline, HenryWJL/fgo fgo/policy/freq_policy.py)"))
 register_method(MethodInfo(

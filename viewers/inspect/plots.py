@@ -292,6 +292,9 @@ def numbers_markdown(pair, step: int, dim: int | None, nums: dict | None = None)
         lines.append(f"‖x̂0 {md_label(t)} − {md_label(ref)}‖ (action units): this step "
                      f"**{chunk_distance(t.action['x0_hat'][s], ref.action['x0_hat'][s]):.4f}**, "
                      f"final **{chunk_distance(t.final_action, ref.final_action):.4f}**")
+    from viewers.inspect.ladder import ladder_lines
+
+    lines += ladder_lines(pair, step)
     lines.append("ATV over all dims of the final chunk; JerkRMS of its positions (dims 0–2) at 20 Hz.")
     return "\n".join(rows) + "\n" + "  \n".join(lines)
 
@@ -323,6 +326,11 @@ def bands_markdown(pair, step: int) -> str:
         parts.append(f"**{md_label(t)} bands at this step** (the branches it blends)  \n"
                      + band_markdown(t.horizon, f_base, f_t, float(t.weights[s]), branch_labels(t),
                                      tuple(t.trace.steps[s].evaluated)))
+    from viewers.inspect.ladder import ladder_markdown
+
+    ladder = ladder_markdown(pair, step)
+    if ladder:
+        parts.append(ladder)
     return "  \n\n".join(parts) if parts else "No traced method blends branch outputs (no band diagram)."
 
 

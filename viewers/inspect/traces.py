@@ -35,10 +35,16 @@ def chunk_labels(method: str) -> dict[str, str]:
     """What the views call each chunk of ``method``'s trace: :data:`CHUNK_LABELS`, except that a
     method with branches that does not filter (``has_branches`` without ``uses_cutoff``, e.g. CFG)
     feeds ``x_t`` itself to both branches, so ``x_base``/``x_fine`` are named "<branch> input (x_t)"
-    after its ``branch_labels``."""
+    after its ``branch_labels``; a method whose steps are ladder iterations
+    (:func:`viewers.inspect.ladder.is_ladder_method`, FreqPolicy) names ``x_t`` the tokens entering
+    the iteration and ``x̂0`` the low-passed chunk it hands on."""
     from fgo_studio.registry import METHODS
+    from viewers.inspect.ladder import is_ladder_method
 
     m = METHODS.get(method)
+    if is_ladder_method(method):  # steps are ladder iterations: x_t = the known tokens, x̂0 = the chunk handed on
+        return {"x_t": "tokens in (x_t)", "x_base": "tokens in (no base view)", "x_fine": "tokens in (no fine view)",
+                "x0_hat": "handed on L_core[s+1]"}
     if m is None or not m.has_branches or m.uses_cutoff:
         return dict(CHUNK_LABELS)
     a, b = getattr(m, "branch_labels", ("base", "fine"))

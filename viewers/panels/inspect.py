@@ -575,12 +575,17 @@ class InspectPanel(Panel):
 
     def _step_text(self, tp, step: int) -> str:
         from viewers.inspect.chunk_views import energy_above
+        from viewers.inspect.ladder import is_ladder
         from viewers.inspect.plots import md_label
 
         lines = [f"Step **{step}** / {tp.n_steps - 1}"]
         for t in tp.traces.values():
             s = min(step, t.n_steps - 1)
             above = energy_above(t.normalised["x_t"][s], t.cutoffs[s], self.spectrum_dim())
+            if is_ladder(t):  # one step per ladder iteration (FreqPolicy): the iteration's cut-off core[s]
+                lines.append(f"{md_label(t)}: iteration {s} · core[{s}] = **{int(t.cutoffs[s])}** · "
+                             f"x_t energy ≥ core[{s}] {above:.1%} · {md_escape(_weights_label(t.label))}")
+                continue
             lines.append(f"{md_label(t)}: t = {int(t.timesteps[s])} · f_t = **{int(t.cutoffs[s])}** · "
                          f"ω_t = **{float(t.weights[s]):.3f}** · x_t energy ≥ f_t {above:.1%} · "
                          f"{md_escape(_weights_label(t.label))}")

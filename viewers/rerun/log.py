@@ -17,6 +17,9 @@ the thread). Entity paths and timelines are documented in ``docs/rerun.md``; the
 - ``trace/<policy>/branches/<label>/<dim>`` (a method that ``has_branches``): ``Scalars`` with N
   series, each branch's network output and ``blend`` (normalised units), ``<label>`` the trace's
   ``branch_labels`` (FGO ``base``/``fine``, CFG ``uncond``/``cond``);
+- ``trace/ladder`` (when an entry's trace steps are ladder iterations, e.g. FreqPolicy): ``TextDocument``
+  per step, "FGO at step k is on the manifold of cut-off f_t; FreqPolicy at iteration s is at
+  cut-off core[s]" and the iteration's token row (``viewers.inspect.ladder``);
 - ``trace/<policy>/extras/<key>``: a step's method-specific ``extras`` arrays (a 1-D array as a
   ``BarChart``, a scalar as ``Scalars``, anything else as a ``Tensor``).
 """
@@ -99,11 +102,11 @@ def _strip(chunk: np.ndarray) -> np.ndarray:
 
 # ------------------------------------------------------------------------------- blueprint
 def trace_blueprint(dim_names: list[str], names: tuple[str, ...] = (DEFAULT_BASELINE, DEFAULT_METHOD),
-                    branches: dict[str, tuple[str, str]] | None = None) -> Any:
+                    branches: dict[str, tuple[str, str]] | None = None, ladder: bool = False) -> Any:
     """A default layout like the Inspect tab: paths, per-policy spectra, x̂0 per dimension,
     schedules; one column per traced entry ``names`` (the first is the reference). ``branches``
     maps an entry that blends two branches to their labels: its column also plots both branch
-    outputs and the blend of ``dim_names[0]``."""
+    outputs and the blend of ``dim_names[0]``; ``ladder`` adds the ``trace/ladder`` document."""
     import rerun.blueprint as rrb
 
     branches = branches or {}
@@ -131,7 +134,8 @@ def trace_blueprint(dim_names: list[str], names: tuple[str, ...] = (DEFAULT_BASE
                 rrb.TimeSeriesView(contents=[*(f"trace/{p}/omega_t" for p in names[1:]), "trace/compare/**"],
                                    name=f"ω_t and ‖x̂0 − {ref}‖"),
                 rrb.TextDocumentView(origin="trace/summary", name="summary"),
-                row_shares=[3, 1, 1, 1],
+                *([rrb.TextDocumentView(origin="trace/ladder", name="cut-off ladders")] if ladder else []),
+                row_shares=[3, 1, 1, 1, *([1] if ladder else [])],
             ),
             *(side(p) for p in names),
             column_shares=[2, *([1] * len(names))],
@@ -211,6 +215,22 @@ def log_extras(rec: Any, t: Any) -> None:
                 rec.log(ent, rr.Tensor(a))
 
 
+def log_ladder(rec: Any, pair: Any) -> None:
+    """``trace/ladder`` per step (only when a traced entry steps over ladder iterations, e.g.
+    FreqPolicy): a Markdown document lining its iteration's cut-off ``core[s]`` and token mask up
+    with each cut-off method's ``f_t`` at the same step (:mod:`viewers.inspect.ladder`)."""
+    import rerun as rr
+
+    from viewers.inspect.ladder import ladder_markdown
+
+    if not ladder_markdown(pair, 0):
+        return
+    for s in range(pair.n_steps):
+        rec.set_time(TRACE_TIMELINE, sequence=s)
+        rec.log("trace/ladder", rr.TextDocument(ladder_markdown(pair, s), media_type=rr.MediaType.MARKDOWN))
+    rec.reset_time()
+
+
 def log_policy_trace(rec: Any, t: Any, dim_names: list[str]) -> None:
     """Log one :class:`~viewers.inspect.traces.PolicyTrace` on the ``denoise_step`` timeline."""
     import rerun as rr
@@ -288,6 +308,7 @@ def log_trace_pair(rec: Any, pair: Any, dim_names: list[str] | None = None) -> N
         dist = [float(np.linalg.norm(t.action["x0_hat"][s] - ref.action["x0_hat"][s])) for s in range(m)]
         rec.send_columns(compare_entity(i, t.name), indexes=[rr.TimeColumn(TRACE_TIMELINE, sequence=np.arange(m))],
                          columns=rr.Scalars.columns(scalars=np.asarray(dist)))
+    log_ladder(rec, pair)
     rec.log("trace/x_T", rr.Tensor(pair.x_T.astype(np.float32), dim_names=["chunk", "dim"]), static=True)
     rec.log("trace/summary", rr.TextDocument(summary_markdown(pair), media_type=rr.MediaType.MARKDOWN), static=True)
 
@@ -303,6 +324,9 @@ def write_trace_rrd(path: str | os.PathLike, pair: Any) -> Path:
 
     branches = {n: branch_labels(t) for n, t in pair.traces.items()
                 if METHODS.get(trace_method(t)) is not None and METHODS[trace_method(t)].has_branches}
-    with atomic_rrd(path, blueprint=trace_blueprint(dims, pair.names, branches)) as rec:
+    from viewers.inspect.ladder import is_ladder
+
+    ladder = any(is_ladder(t) for t in pair.traces.values())
+    with atomic_rrd(path, blueprint=trace_blueprint(dims, pair.names, branches, ladder=ladder)) as rec:
         log_trace_pair(rec, pair, dims)
     return Path(path)
