@@ -244,7 +244,8 @@ def load_checkpoint(
     try:
         policy.load_state_dict(sd)
     except RuntimeError as e:
-        raise CheckpointError(f"{path}: weights do not match the stored config ({str(e)[:300]})") from e
+        detail = " ".join(str(e).split())  # torch's message spans several lines; one line here
+        raise CheckpointError(f"{path}: weights do not match the stored config ({detail[:300]})") from e
     policy.to(map_location).eval()
     return Checkpoint(policy=policy, config=cfg, extra=raw.get("extra", {}), raw=raw, path=Path(path),
                       uses_ema=bool(use_ema and raw.get("ema_state_dict")))

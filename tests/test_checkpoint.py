@@ -73,7 +73,8 @@ def test_corrupt_and_foreign_files_are_refused(tmp_path):
     cfg["network"]["down_dims"] = [8, 16]
     edited = {k: v for k, v in raw.items() if k != "integrity"}  # hand-edited: no digest (an old-style file)
     torch.save({**edited, "config": json.dumps(cfg)}, tmp_path / "mismatch.pt")
-    with pytest.raises(CheckpointError, match="weights do not match"):
+    with pytest.raises(CheckpointError, match="weights do not match") as mismatch:
         load_checkpoint(tmp_path / "mismatch.pt")
+    assert "\n" not in str(mismatch.value)  # one line (issue #26: it spanned 3)
     with pytest.raises(CheckpointError, match="not found"):
         load_checkpoint(tmp_path / "missing.pt")
