@@ -47,6 +47,11 @@ def test_bands_and_numbers_line_the_ladder_up_with_the_ramp(traces):
         still = [14, 11, 6, 0][s]
         entering = 16 if s == 0 else [14, 11, 6, 0][s - 1]
         assert (row.count(KNOWN), row.count(FILLED), row.count(MASKED)) == (16 - entering, entering - still, still)
+    from viewers.inspect.plots import dct_bars
+    from viewers.inspect.traces import chunk_labels
+
+    assert chunk_labels("freqpolicy")["x0_hat"] == "handed on L_core[s+1]" and chunk_labels("fgo")["x0_hat"] == "x̂0"
+    assert not dct_bars(fp, 1, None)[3].any() and dct_bars(fgo, 1, None)[3].any()  # no base band shaded for a ladder
     assert "Cut-off ladders" not in bands_markdown(type(tp)({"dp3": tp.dp3, "fgo": fgo}, tp.seed, tp.observation, tp.x_T), 0)
 
 

@@ -51,7 +51,8 @@ def dct_bars(t, step: int, dim: int | None) -> tuple[np.ndarray, ...]:
     """``(x, energy of x_t, energy of x̂0, band < f_base, band ≥ f_t)`` as bars (normalised units).
 
     The two band series are shading heights (the plot's top) over the indices below ``f_base``
-    and at or above ``f_t``; 0 elsewhere.
+    and at or above ``f_t``; 0 elsewhere (no ``f_base`` shading for a ladder trace, e.g. FreqPolicy,
+    whose ``f_t`` is the iteration's cut-off ``core[s]``).
     """
     e_xt = dct_energy(t.normalised["x_t"][step], dim)
     e_x0 = dct_energy(t.normalised["x0_hat"][step], dim)
@@ -59,7 +60,9 @@ def dct_bars(t, step: int, dim: int | None) -> tuple[np.ndarray, ...]:
     top = float(max(e_xt.max(), e_x0.max(), 1e-12)) * 1.05
     f_t, f_base = int(t.cutoffs[step]), int(t.f_base)
     centre = np.floor(x + 0.5)  # the index each corner belongs to
-    below = np.where(centre < f_base, top, 0.0)
+    from viewers.inspect.ladder import is_ladder
+
+    below = np.where(centre < f_base, top, 0.0) if not is_ladder(t) else np.zeros_like(x)  # a ladder has no base band
     above = np.where(centre >= f_t, top, 0.0)
     return x, y_xt, y_x0, below, above
 

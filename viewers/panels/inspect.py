@@ -168,6 +168,7 @@ class InspectPanel(Panel):
         entry that stays). Nothing is rebuilt when neither changed."""
         from viewers.inspect import plots as ip
         from viewers.inspect.chunk_views import haar_band_names
+        from viewers.inspect.ladder import is_ladder_method
         from viewers.inspect.traces import CHUNKS, chunk_labels
 
         entries = tuple(entries)
@@ -191,10 +192,13 @@ class InspectPanel(Panel):
                 label, plots = ip.entry_label(name, method), self.plots[name]
                 with self.plot_tabs["Chunks"]:
                     plots["chunks"] = self._uplot(f"{label} chunk (action units)", "chunk index",
-                                                  [chunk_labels(method)[c] for c in CHUNKS], [_css(path_color(c, i)) for c in CHUNKS])
+                                                  [chunk_labels(method)[c] for c in CHUNKS],
+                                                  # each entry has its own chart: full colours (the scene lightens 3rd+ entries)
+                                                  [_css(path_color(c, min(i, 1))) for c in CHUNKS])
                 with self.plot_tabs["Spectrum"]:
                     plots["dct"] = self._uplot(f"{label} DCT energy (normalised)", "frequency index",
-                                               ["x_t", "x̂0", "< f_base", "≥ f_t"],
+                                               ["x_t", "x̂0", "< f_base", "≥ f_t"] if not is_ladder_method(method)
+                                               else ["tokens in (x_t)", "handed on (x̂0)", "(no base band)", "≥ core[s]"],
                                                ["rgb(120,120,120)", "rgb(46,160,90)", "rgba(66,135,245,0.5)", "rgba(231,76,60,0.5)"],
                                                fills=["rgba(120,120,120,0.7)", "rgba(46,160,90,0.7)", "rgba(66,135,245,0.12)", "rgba(231,76,60,0.12)"],
                                                y_scale=asinh_scale(0.05))  # x̂0's DC (~11) beside bars < 1
