@@ -247,12 +247,13 @@ def test_bad_datasets_show_an_error_and_the_server_keeps_serving(app, page):
     tmp_path = app.ctx.workspace / "bad"  # typed paths stay inside the workspace (viewers.studio.paths)
     tmp_path.mkdir(exist_ok=True)
     press(page, "Replay", role="tab")
+    before = replay.store  # the module's app may hold the dataset an earlier test opened
     missing = tmp_path / "missing.zarr"
     set_input(page, replay.path_input, "Dataset", str(missing), str(missing))
     press(page, "Open")
     wait_until(lambda: replay.last_error is not None and "no dataset at" in replay.last_error, what="the missing-path error")
     wait_until(lambda: page.get_by_text("no dataset at", exact=False).count() >= 1, what="the error in the page")
-    assert replay.store is None
+    assert replay.store is before  # a refused path leaves the open dataset as it was (tests/test_studio_paths.py)
 
     corrupt = tmp_path / "corrupt.zarr"
     corrupt.mkdir()

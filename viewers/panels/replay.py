@@ -95,10 +95,6 @@ class ReplayPanel(PlayingPanel):
         (:mod:`viewers.studio.paths`); the ``--dataset`` of the command line goes to :meth:`open`."""
         from viewers.studio.paths import client_dataset
 
-        # As :meth:`open` does for a bad dataset: the previous one is closed first, so a refused
-        # path never leaves the old episode on screen as if it were the one asked for.
-        self._close_store()
-        self._set_enabled(False)
         if not typed:
             raise DatasetError("no dataset path given; enter the folder of a zarr dataset")
         self.open(str(client_dataset(self.ctx.workspace, typed)))
