@@ -32,11 +32,12 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from fgo_studio.errors import ConfigError
+from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD, method_label
 
 __all__ = ["DEFAULT_SPEED", "QuickstartPlan", "QuickstartProgress", "Speed", "disk_bytes", "estimate_markdown", "fmt_bytes",
            "load_speed", "progress", "save_speed", "summary_markdown"]
 
-POLICIES = ("dp3", "fgo")
+POLICIES = (DEFAULT_BASELINE, DEFAULT_METHOD)
 """The two policies a Quickstart trains, in order (registry names)."""
 SPEED_FILE = "quickstart-speed.json"
 """Speeds a finished Quickstart measured, under the workspace's ``runs/``."""
@@ -68,7 +69,7 @@ class Speed:
         return base * batch_size / self.batch_size
 
 
-DEFAULT_SPEED = Speed(episode_s=4.0, step_s={"dp3": 0.23, "fgo": 0.26}, batch_size=32, job_start_s=20.0, eval_s=45.0)
+DEFAULT_SPEED = Speed(episode_s=4.0, step_s={DEFAULT_BASELINE: 0.23, DEFAULT_METHOD: 0.26}, batch_size=32, job_start_s=20.0, eval_s=45.0)
 """This project's 2-core CPU, one torch thread (docs/notebook/2026-12-18-quickstart-budget.md): the
 step and episode times are CPU seconds measured on the shared machine (an idle core's wall time);
 the job start and the final 5-episode evaluation are estimates from earlier notes."""
@@ -280,7 +281,7 @@ def progress(stamp: str, records: Mapping[str, Any], tracks: Mapping[str, Any], 
     if all(_step_rate(trk[p]) is None for p in POLICIES):
         pass
     else:  # a policy not started yet: scale the other's measured step by the default ratio
-        for p, q in (("dp3", "fgo"), ("fgo", "dp3")):
+        for p, q in (POLICIES, POLICIES[::-1]):
             if _step_rate(trk[p]) is None and _step_rate(trk[q]) is not None:
                 step_s[p] = step_s[q] * base.step_at(p, 1) / base.step_at(q, 1)
     speed = Speed(episode_s=episode_s, step_s=step_s, batch_size=plan.batch_size, job_start_s=job_start_s,
@@ -345,7 +346,7 @@ def estimate_markdown(prog: QuickstartProgress) -> str:
     """The live estimate line of a running Quickstart."""
     from viewers.studio.jobs_view import fmt_duration
 
-    names = {"data": "demonstrations", "dp3": "DP3", "fgo": "FGO"}
+    names = {"data": "demonstrations", **{p: method_label(p) for p in POLICIES}}
     parts = " · ".join(f"{names[k]} {v}" for k, v in prog.states.items())
     return (f"Quickstart **{prog.stamp}**: about **{fmt_duration(prog.left_s)}** left "
             f"(**{fmt_duration(prog.total_s)}** in all, {fmt_duration(prog.elapsed_s)} so far; {parts}). "

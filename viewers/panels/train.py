@@ -32,7 +32,7 @@ from fgo_studio.registry import DEFAULT_BASELINE, DEFAULT_METHOD, method_names
 from viewers.studio.jobs_view import JobTrack, fmt_duration
 from viewers.studio.paths import client_dataset
 from viewers.panels.base import Panel
-from viewers.panels.quickstart import (DEFAULT_SPEED, QuickstartPlan, Speed, estimate_markdown, load_speed, progress,
+from viewers.panels.quickstart import (DEFAULT_SPEED, POLICIES, QuickstartPlan, Speed, estimate_markdown, load_speed, progress,
                                        save_speed, summary_markdown)
 from viewers.widgets.live_plot import LivePlot
 from viewers.widgets.path_picker import PathPicker
@@ -401,7 +401,7 @@ class TrainPanel(Panel):
         was = getattr(self, "quickstart", None)
         if was is not None and was.done and was.stamp == stamps[-1] and all(
                 (self.records[i].state if i in self.records else "waiting") == was.states[k]
-                for k, i in (("data", f"qs-{was.stamp}-data"), ("dp3", f"qs-{was.stamp}-dp3"), ("fgo", f"qs-{was.stamp}-fgo"))):
+                for k, i in ((k, f"qs-{was.stamp}-{k}") for k in ("data", *POLICIES))):
             return  # ended and unchanged: no need to walk its folders for the disk again
         prog = progress(stamps[-1], self.records, self.tracks, base=load_speed(self.ctx.runs_dir))
         self.quickstart = prog
