@@ -55,9 +55,21 @@ def test_protocols():
     assert eval_steps(6001, 3) == [2000, 4000, 6001] and eval_steps(2, 5) == [1, 2]
     with pytest.raises(ConfigError, match="exactly one of epochs and steps"):
         Protocol("x", "", steps=10, epochs=3)
-    with pytest.raises(ConfigError, match="unknown protocol 'nope'; expected one of paper, cpu, smoke"):
+    with pytest.raises(ConfigError, match="unknown protocol 'nope'; expected one of paper, cpu, cpu-last, smoke"):
         get_protocol("nope")
-    assert set(PROTOCOLS) == {"paper", "cpu", "smoke"}
+    assert set(PROTOCOLS) == {"paper", "cpu", "cpu-last", "smoke"}
+    # cpu-last: the README's point-cloud Can table (6000 steps, --drop-static, the last checkpoint, first-step success)
+    last = get_protocol("cpu-last")
+    assert (last.steps, last.evals, last.select, last.success_hold, last.drop_static, last.obs) == (6000, 1, "last", 1, True, "pointcloud")
+    assert not cpu.drop_static and eval_steps(last.steps, last.evals) == [6000]
+    with pytest.raises(ConfigError, match="drop_static changes point clouds"):
+        Protocol("x", "", obs="lowdim", steps=10, drop_static=True)
+    from pathlib import Path
+
+    from trainers.experiments.cell import dataset_path
+
+    assert dataset_path(Path("o"), "can", last, 0).name == "can_pointcloud_moving_human_50demos_seed0.zarr"
+    assert dataset_path(Path("o"), "can", cpu, 0).name == "can_pointcloud_human_50demos_seed0.zarr"
 
 
 def test_grid_args_and_grid_file(tmp_path):

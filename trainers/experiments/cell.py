@@ -87,7 +87,7 @@ def parse_method_spec(text: str) -> MethodSpec:
 
 def dataset_path(out: Path, task: str, protocol: Any, seed: int) -> Path:
     data_seed = seed if protocol.data_seed is None else protocol.data_seed
-    return out / "data" / f"{task}_{protocol.obs}_{protocol.noise}_{protocol.demos_for(task)}demos_seed{data_seed}.zarr"
+    return out / "data" / f"{task}_{protocol.obs}{'_moving' if getattr(protocol, 'drop_static', False) else ''}_{protocol.noise}_{protocol.demos_for(task)}demos_seed{data_seed}.zarr"
 
 
 def run_path(out: Path, task: str, method: str, seed: int) -> Path:
@@ -244,7 +244,7 @@ def run_group(group: dict[str, Any]) -> dict[str, Any]:
         from fgo_studio.data.generate import generate_dataset
 
         gen = generate_dataset(task, protocol.demos_for(task), noise=protocol.noise, seed=data_seed, out=data,
-                               obs_mode=protocol.obs, progress=False)
+                               obs_mode=protocol.obs, progress=False, drop_static=protocol.drop_static or None)
         if gen["new_episodes"]:
             _add_wall(data.with_suffix(".wall.json"), "generate_s", time.perf_counter() - t0)
 

@@ -51,7 +51,7 @@ class GridArgs:
     out: str = "runs/grid"
     """Grid folder: grid.json, data/, runs/, cells/, jobs/, tables.md."""
     protocol: registered_protocols() = "cpu"
-    """Named protocol (trainers.experiments.protocols): paper, cpu or smoke."""
+    """Named protocol (trainers.experiments.protocols): paper, cpu, cpu-last or smoke."""
     tasks: tuple[registered_tasks(), ...] = (DEFAULT_TASK,)
     """Tasks from the task registry (fgo_studio.sim.tasks)."""
     methods: tuple[str, ...] = (DEFAULT_BASELINE, DEFAULT_METHOD)

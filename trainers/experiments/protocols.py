@@ -17,6 +17,11 @@ Torch-free (``--help`` and the tables load it).
 - ``cpu``: a reduced budget for a 2-core CPU: the same demonstrations and point clouds,
   ``cpu-small`` network, 6000 optimiser steps at batch 64, three periodic evaluations (every
   third of training), the best of them, 50 episodes.
+- ``cpu-last``: the budget of the README's three-seed point-cloud Can table (the notebook's
+  ``experiment smoothness --obs pointcloud --drop-static --train-steps 6000``): ``cpu``'s
+  training, clouds without static geometry, one evaluation of the last checkpoint (step 6000),
+  50 episodes, success at the first step it holds. Its DP3 and FGO rows can be set beside that
+  table's; a third of ``cpu``'s evaluation cost.
 - ``smoke``: a tiny grid for tests and a first try: 2 low-dim demonstrations, a tiny network,
   40 steps at batch 4, two evaluations of 2 episodes capped at 16 control steps.
 
@@ -47,6 +52,9 @@ class Protocol:
     obs: Literal["lowdim", "pointcloud"] = "pointcloud"
     demos: int | None = None
     """Demonstrations per task; None = the task registry's ``TaskSpec.demos`` (the paper's)."""
+    drop_static: bool = False
+    """Point clouds without the static geometry (table, bins, the robot's mount): the points fall on
+    what moves, as ``--drop-static`` of ``generate`` and ``experiment smoothness``."""
     noise: Literal["human", "none"] = "human"
     """Noise model of the scripted demonstrations (``fgo_studio.data.generate``)."""
     data_seed: int | None = 0
@@ -79,6 +87,8 @@ class Protocol:
     def __post_init__(self) -> None:
         if (self.epochs is None) == (self.steps is None):
             raise ConfigError(f"protocol {self.name!r}: give exactly one of epochs and steps, got {self.epochs=} {self.steps=}")
+        if self.drop_static and self.obs != "pointcloud":
+            raise ConfigError(f"protocol {self.name!r}: drop_static changes point clouds; it needs obs='pointcloud', got {self.obs!r}")
         for k in ("epochs", "steps", "demos", "max_steps"):
             v = getattr(self, k)
             if v is not None and v < 1:
@@ -120,6 +130,11 @@ PROTOCOLS: dict[str, Protocol] = {p.name: p for p in (
              "6000 steps at batch 64, three periodic evaluations, best checkpoint, 50 episodes, 11-step success hold.",
              obs="pointcloud", steps=6000, batch_size=64, preset="cpu-small", evals=3, select="best", episodes=50,
              success_hold=PAPER_SUCCESS_HOLD),
+    Protocol("cpu-last", "The README's three-seed Can table on a 2-core CPU: the registry's demonstrations, point clouds "
+             "without static geometry, cpu-small network, 6000 steps at batch 64, one evaluation of the last checkpoint, "
+             "50 episodes, success at the first step it holds.",
+             obs="pointcloud", drop_static=True, steps=6000, batch_size=64, preset="cpu-small", evals=1, select="last",
+             episodes=50, success_hold=1),
     Protocol("smoke", "A tiny grid for tests: 2 low-dim demonstrations, a tiny network, 40 steps at batch 4, "
              "two evaluations of 2 episodes capped at 16 control steps, best checkpoint.",
              obs="lowdim", demos=2, steps=40, batch_size=4, preset="cpu-small", evals=2, select="best", episodes=2,
