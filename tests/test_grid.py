@@ -21,6 +21,13 @@ def test_method_specs_come_from_the_registry():
     assert parse_method_spec("fgo").label == "FGO" and parse_method_spec("dp3+ensemble").label == "DP3 + temporal ensemble"
     with pytest.raises(ConfigError, match="unknown method 'nope'"):
         parse_method_spec("nope")
+    # a bare smoother wraps the registry's baseline, as the issue's `--methods dp3 fgo lowpass4` writes it
+    assert parse_method_spec("lowpass4").name == "dp3+lowpass4" and parse_method_spec("ensemble").name == "dp3+ensemble"
+    assert GridArgs(methods=("dp3", "fgo", "lowpass4")).methods == ("dp3", "fgo", "dp3+lowpass4")
+    with pytest.raises(ConfigError, match="each once"):
+        GridArgs(methods=("dp3+lowpass4", "lowpass4"))
+    with pytest.raises(ConfigError, match="unknown baseline 'lowpassx'"):
+        parse_method_spec("lowpassx")
     with pytest.raises(ConfigError, match="unknown baseline 'blur'"):
         parse_method_spec("dp3+blur")
     with pytest.raises(ConfigError, match="METHOD\\+SMOOTHER"):

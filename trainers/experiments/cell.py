@@ -66,10 +66,13 @@ class MethodSpec:
 
 def parse_method_spec(text: str) -> MethodSpec:
     """``"dp3"`` / ``"dp3+lowpass4"`` → :class:`MethodSpec`; the method must be registered and the
-    smoother one of ``trainers.evaluate.baselines`` (``ensemble`` or ``lowpass<f>``)."""
-    from fgo_studio.registry import get_method
+    smoother one of ``trainers.evaluate.baselines`` (``ensemble`` or ``lowpass<f>``). A bare
+    smoother (``"lowpass4"``, ``"ensemble"``) wraps the registry's baseline: ``dp3+lowpass4``."""
+    from fgo_studio.registry import DEFAULT_BASELINE, get_method, method_names
 
     method, plus, baseline = str(text).partition("+")
+    if not plus and method not in method_names() and (method == "ensemble" or method.startswith("lowpass")):
+        method, plus, baseline = DEFAULT_BASELINE, "+", method
     if plus and not baseline:
         raise ConfigError(f"method spec {text!r}: expected METHOD or METHOD+SMOOTHER (e.g. dp3+lowpass4, dp3+ensemble)")
     get_method(method)  # ConfigError naming the registered methods

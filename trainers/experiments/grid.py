@@ -56,7 +56,7 @@ class GridArgs:
     """Tasks from the task registry (fgo_studio.sim.tasks)."""
     methods: tuple[str, ...] = (DEFAULT_BASELINE, DEFAULT_METHOD)
     """Registered method names (fgo_studio.registry), each optionally with a post-hoc smoother:
-    dp3+lowpass4, dp3+lowpass8, dp3+ensemble. Table order; the first is the reference."""
+    dp3+lowpass4, dp3+lowpass8, dp3+ensemble (a bare lowpass4 or ensemble wraps dp3). Table order; the first is the reference."""
     seeds: tuple[int, ...] = PAPER_SEEDS
     """Training seeds (the paper: 0 1 2)."""
     backend: Annotated[Literal["local", "ray"], tyro.conf.arg(aliases=("--executor",))] = "local"
@@ -82,6 +82,10 @@ class GridArgs:
     def __post_init__(self) -> None:
         if not self.tasks or len(set(self.tasks)) != len(self.tasks):
             raise ConfigError(f"--tasks must name at least one task, each once, got {self.tasks}")
+        if self.methods:  # canonical spec names: a bare smoother "lowpass4" is "dp3+lowpass4"
+            from trainers.experiments.cell import parse_method_spec
+
+            object.__setattr__(self, "methods", tuple(parse_method_spec(m).name for m in self.methods))
         if not self.methods or len(set(self.methods)) != len(self.methods):
             raise ConfigError(f"--methods must name at least one method, each once, got {self.methods}")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
