@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
@@ -79,7 +80,13 @@ def test_sampler_with_a_known_head_gives_the_chunk_computed_by_hand():
     p.unet.mae = PassThroughMAE()
     b, n, d = 2, 16, 4
     # the head returns z + g(c) per token (ignoring its noise): the ladder is then exact arithmetic
-    p.diffusion.sample = lambda net, noise, z, c, generator: z + known(int(c[0]), n, d).repeat(b, 1)
+    def head(net, noise, z, c, generator, steps=None):  # records a start and its result as two inner steps
+        out = z + known(int(c[0]), n, d).repeat(b, 1)
+        if steps is not None:
+            steps += [noise, out]
+        return out
+
+    p.diffusion.sample = head
     out = p.predict_action(tiny_obs(b), generator=torch.Generator().manual_seed(7), trace=True)
 
     g = torch.Generator().manual_seed(7)  # the documented draw order: x_T, then the token order
@@ -103,6 +110,10 @@ def test_sampler_with_a_known_head_gives_the_chunk_computed_by_hand():
         np.testing.assert_allclose(step.pred_original, handed.numpy(), atol=1e-5)
         np.testing.assert_array_equal(step.extras["masked"], mask[0].numpy())
         np.testing.assert_array_equal(step.extras["filled"], (mask[0] & ~nxt_mask[0]).numpy())
+        assert step.extras["head_steps"].shape == (2, n, d)  # batch row 0 of the head's B·N tokens
+        np.testing.assert_array_equal(step.extras["head_steps"][1], step.output[0])
+        if s == 0:
+            np.testing.assert_array_equal(step.extras["head_steps"][0], out.trace.initial_noise[0])
         assert int(mask[0].sum()) == (16 if s == 0 else left[s - 1])
         tokens = torch.where(nxt_mask[..., None], 0.0, handed)
         mask = nxt_mask
@@ -134,6 +145,55 @@ def test_real_sampler_shapes_seeding_and_trace():
     ddim = tiny_freq(head_sampler="ddim").eval()
     d1 = ddim.predict_action(obs, generator=torch.Generator().manual_seed(0)).action_pred
     assert torch.isfinite(d1).all() and d1.shape == (3, 16, 4)
+
+
+def test_the_trace_records_the_heads_inner_steps_and_the_plain_path_records_none():
+    p = tiny_freq().eval()
+    obs = tiny_obs(2)
+    calls = []
+    sample = p.diffusion.sample
+
+    def spy(*args, steps=None, **kw):
+        calls.append(steps)
+        return sample(*args, steps=steps, **kw)
+
+    p.diffusion.sample = spy
+    plain = p.predict_action(obs, generator=torch.Generator().manual_seed(4))
+    assert len(calls) == 4 and all(c is None for c in calls)  # trace=False: nothing is kept
+    traced = p.predict_action(obs, generator=torch.Generator().manual_seed(4), trace=True)
+    assert torch.equal(plain.action_pred, traced.action_pred)  # bit for bit
+    tr, core = traced.trace, (0, 5, 10, 16)
+    for s, step in enumerate(tr.steps):
+        h = step.extras["head_steps"]
+        assert h.shape == (10, 16, 4) and h.dtype == np.float32
+        assert list(step.extras["head_timesteps"]) == [900, 800, 700, 600, 500, 400, 300, 200, 100, 0]
+        np.testing.assert_array_equal(h[-1], step.output[0])  # the head's last step is the tokens it sampled
+        assert np.abs(h[0] - h[-1]).max() > 1e-3  # the steps differ (noise → tokens)
+        filled = step.extras["filled"]
+        assert filled.any()
+        # the tokens this iteration fills: its last head step, low-passed to core[s + 1] (the last iteration keeps it)
+        got = tr.steps[s + 1].sample[0] if s < 3 else tr.final_normalized[0]
+        want = low_pass(torch.as_tensor(h[-1])[None], core[s + 1])[0].numpy() if s < 3 else h[-1]
+        np.testing.assert_allclose(got[filled], want[filled], rtol=0, atol=1e-6)
+    p.record_head_steps = False
+    light = p.predict_action(obs, generator=torch.Generator().manual_seed(4), trace=True)
+    assert torch.equal(light.action_pred, plain.action_pred)
+    assert all("head_steps" not in st.extras and "masked" in st.extras for st in light.trace.steps)
+
+
+def test_the_head_is_unclipped_as_the_authors_and_clip_denoised_clamps_it():
+    obs = tiny_obs(2)
+    # the zero-initialised head predicts ε̂ = 0, so x̂0 = x_t/√ᾱ_t: unclipped (the authors' and MAR's
+    # clip_denoised=False) the untrained chunk leaves [−1, 1] far behind
+    plain = tiny_freq().eval().predict_action(obs, generator=torch.Generator().manual_seed(0), trace=True).trace
+    assert np.abs(plain.final_normalized).max() > 3.0
+    st = parse_settings("freqpolicy", ["clip_denoised=true"], base=TINY)
+    assert st.clip_denoised and not TINY.clip_denoised
+    for sampler in ("ancestral", "ddim"):
+        tr = tiny_freq(clip_denoised=True, head_sampler=sampler).eval().predict_action(
+            obs, generator=torch.Generator().manual_seed(0), trace=True).trace
+        assert np.abs(tr.final_normalized).max() <= 1.0 + 1e-6
+        assert all(np.abs(step.output).max() <= 1.0 + 1e-6 for step in tr.steps)  # x̂0 clamped at t = 0: x_{−1} = x̂0
 
 
 def test_training_draws_cutoffs_uniformly_and_masks_with_the_truncated_normal():
@@ -219,7 +279,8 @@ def test_train_resume_checkpoint_and_eval_through_the_cli(tmp_path, capsys):
     with pytest.raises(SystemExit) as bad:  # a width the heads do not divide: one clear line, exit 2
         main(["train", "--policy", "freqpolicy", "--dataset", str(data), "--out", str(tmp_path / "bad"),
               "--settings", "mae_width=33"])
-    assert bad.value.code == 2 and "mae_width must be divisible by mae_heads" in capsys.readouterr().err
+    err = " ".join(re.sub(r"[│╭╮╰╯─]", " ", capsys.readouterr().err).split())  # tyro's box, wrapped to the terminal
+    assert bad.value.code == 2 and "freqpolicy setting mae_width must be divisible by mae_heads, got mae_width=33" in err
 
 
 def test_head_step_is_the_authors_ancestral_step_and_the_vlb_vanishes_for_a_perfect_head():

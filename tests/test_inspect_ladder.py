@@ -83,3 +83,40 @@ def test_the_rrd_holds_the_ladder_text_and_the_extras(traces):
         assert f"FreqPolicy at iteration **{min(t, 3)}** is at cut-off" in text and text in bands_markdown(tp, t)
     for key in ("masked", "filled"):
         assert len(rrd[f"/trace/freqpolicy/extras/{key}"]["rows"]["denoise_step"]) == tp.freqpolicy.n_steps
+
+
+def test_the_ladder_view_and_the_rrd_show_the_heads_inner_steps(traces):
+    from viewers.inspect.ladder import head_steps_block, token_row, value_row
+    from viewers.inspect.plots import bands_markdown
+    from viewers.rerun.log import write_trace_rrd
+
+    tp, root = traces
+    fp = tp.freqpolicy
+    for s in range(fp.n_steps):
+        ex = fp.trace.steps[s].extras
+        h = ex["head_steps"]
+        assert h.shape == (10, 16, fp.trace.steps[s].output.shape[2])
+        np.testing.assert_array_equal(h[-1], fp.trace.steps[s].output[0])
+        text = bands_markdown(tp, s)
+        scale = float(np.abs(h[:, :, 0]).max())
+        assert f"FreqPolicy iteration {s}, the head's 10 reverse steps inside this iteration" in text
+        for j, t in enumerate([900, 800, 700, 600, 500, 400, 300, 200, 100, 0]):  # small multiples, one row a step
+            assert f"\n{j + 1:>2}/10  {t:>3}  {value_row(h[j, :, 0], scale)}  " in text
+        assert f"\n10/10    0  {value_row(h[-1, :, 0], scale)}  0.00\n" in text
+        assert f"\n{'tokens':<12}{token_row(ex, 16)}\n" in text  # under the cells (12 = len("10/10    0  "))
+    assert value_row(np.array([-2.0, -1.0, 0.0, 1.0, 2.0]), 1.0) == "▁▁▅██"  # clamped beyond the scale
+    assert head_steps_block({"masked": np.ones(16, bool)}, 16) == []  # a ladder step without head steps: nothing
+    assert "head step" not in bands_markdown(type(tp)({"dp3": tp.dp3, "fgo": tp.fgo}, tp.seed, tp.observation, tp.x_T), 0)
+
+    rrd = read_rrd(write_trace_rrd(root / "head.rrd", tp))
+    rows = sorted(rrd["/trace/freqpolicy/extras/head_steps"]["rows"]["denoise_step"], key=lambda r: r[0])
+    assert [t for t, _ in rows] == list(range(fp.n_steps))
+    for t, v in rows:
+        data = v["Tensor:data"]
+        data = data[0] if isinstance(data, list) else data
+        h = fp.trace.steps[t].extras["head_steps"]
+        assert data["shape"] == list(h.shape) and data["names"] == ["head_step", "chunk", "dim"]
+        np.testing.assert_array_equal(np.asarray(data["buffer"], np.float32).reshape(h.shape), h)
+    ts = rrd["/trace/freqpolicy/extras/head_timesteps"]["rows"]["denoise_step"]
+    assert len(ts) == fp.n_steps
+    assert "/trace/fgo/extras/head_steps" not in rrd

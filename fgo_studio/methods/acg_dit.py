@@ -52,7 +52,7 @@ class ACGSettings(DiTSettings):
     def for_preset(cls, preset: str) -> "ACGSettings":
         """DiT-Policy's sizes of ``preset`` (:meth:`DiTSettings.for_preset`; 12 blocks at both), the
         authors' w = 3 and blocks 4, 5, 6."""
-        check_preset(preset)
+        check_preset(preset, "acg_dit")
         d = DiTSettings.for_preset(preset)
         return cls(n_layers=d.n_layers, width=d.width, n_heads=d.n_heads, mlp_ratio=d.mlp_ratio, time_embed_dim=d.time_embed_dim)
 

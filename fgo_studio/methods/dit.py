@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from fgo_studio.errors import ConfigError
+from fgo_studio.methods import checks
+from fgo_studio.methods.checks import check_divisible, check_positive_ints
 
 if TYPE_CHECKING:
     from fgo_studio.config import PolicyConfig
@@ -23,20 +25,17 @@ PRESETS = ("cpu-small", "paper")
 
 def check_dit_sizes(method: str, n_layers: int, width: int, n_heads: int, mlp_ratio: float, time_embed_dim: int) -> None:
     """ConfigError naming the bad size of a DiT noise network (shared by ``dit`` and ``acg_dit``)."""
-    for name, v in (("n_layers", n_layers), ("width", width), ("n_heads", n_heads), ("time_embed_dim", time_embed_dim)):
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            raise ConfigError(f"{method} setting {name} must be an integer >= 1, got {v!r}")
-    if width % n_heads:
-        raise ConfigError(f"{method} setting width must be divisible by n_heads, got width={width} n_heads={n_heads}")
+    check_positive_ints(method, {"n_layers": n_layers, "width": width, "n_heads": n_heads, "time_embed_dim": time_embed_dim})
+    check_divisible(method, "width", width, "n_heads", n_heads)
     if time_embed_dim % 2 or time_embed_dim < 4:
         raise ConfigError(f"{method} setting time_embed_dim must be an even integer >= 4 (sine and cosine halves), got {time_embed_dim}")
     if isinstance(mlp_ratio, bool) or not isinstance(mlp_ratio, (int, float)) or not math.isfinite(mlp_ratio) or mlp_ratio <= 0:
         raise ConfigError(f"{method} setting mlp_ratio must be a finite number > 0, got {mlp_ratio!r}")
 
 
-def check_preset(preset: str) -> None:
-    if preset not in PRESETS:
-        raise ConfigError(f"unknown preset {preset!r}; available: {list(PRESETS)}")
+def check_preset(preset: str, method: str = "dit") -> None:
+    """``preset`` is one of DiT-Policy's :data:`PRESETS` (shared by ``dit`` and ``acg_dit``)."""
+    checks.check_preset(method, preset, PRESETS)
 
 
 @dataclass(frozen=True)

@@ -19,9 +19,12 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
 from fgo_studio.errors import ConfigError
+from fgo_studio.methods.checks import check_divisible, check_positive_ints, check_preset
 
 if TYPE_CHECKING:
     from fgo_studio.config import PolicyConfig
+
+PRESETS = ("cpu-small", "paper")
 
 LADDER_SECOND_RUNG = 5
 """The authors' smallest second cut-off: a ladder whose ``core[1]`` falls below it is respaced
@@ -98,14 +101,16 @@ class FreqPolicySettings:
     use_loss_weight: bool = False
     """Weight token b's loss by ``2 − sin(π/2·(b + 1)/N)`` (the FreqPolicy paper's code); the
     authors of FGO switch it off (``use_loss_weight: false``), so off by default."""
+    clip_denoised: bool = False
+    """Clamp the head's predicted clean token ``x̂0`` to ``[−1, 1]`` at every reverse step (IDDPM's
+    ``clip_denoised``, diffusers' ``clip_sample``). Off, as the authors (``clip_denoised=False``
+    in ``DiffusionLoss.sample``, and MAR's ``DiffLoss``): an untrained head's chunks then leave [−1, 1]."""
 
     def __post_init__(self) -> None:
-        for name in ("mae_width", "mae_heads", "encoder_depth", "decoder_depth", "head_width", "head_depth",
-                     "head_train_steps", "head_sample_steps", "num_iter"):
-            if int(getattr(self, name)) < 1:
-                raise ConfigError(f"freqpolicy setting {name} must be >= 1, got {getattr(self, name)!r}")
-        if self.mae_width % self.mae_heads:
-            raise ConfigError(f"mae_width must be divisible by mae_heads, got {self.mae_width=} {self.mae_heads=}")
+        check_positive_ints("freqpolicy", {name: getattr(self, name) for name in (
+            "mae_width", "mae_heads", "encoder_depth", "decoder_depth", "head_width", "head_depth",
+            "head_train_steps", "head_sample_steps", "num_iter")})
+        check_divisible("freqpolicy", "mae_width", self.mae_width, "mae_heads", self.mae_heads)
         if self.head_sample_steps > self.head_train_steps:
             raise ConfigError(f"head_sample_steps must be <= head_train_steps, got {self.head_sample_steps=} "
                               f"> {self.head_train_steps=}")
@@ -125,11 +130,10 @@ class FreqPolicySettings:
         """'paper': the authors' sizes; 'cpu-small': a small MAE (width 128, 2 + 2 blocks) and head
         (width 256, 2 blocks) whose training step costs about DP3 cpu-small's on one CPU thread
         (measured in docs/methods/freqpolicy.md); schedules are the authors' in both."""
+        check_preset("freqpolicy", preset, PRESETS)
         if preset == "paper":
             return cls()
-        if preset == "cpu-small":
-            return cls(mae_width=128, mae_heads=2, encoder_depth=2, decoder_depth=2, head_width=256, head_depth=2)
-        raise ConfigError(f"unknown preset {preset!r} for freqpolicy; available: cpu-small, paper")
+        return cls(mae_width=128, mae_heads=2, encoder_depth=2, decoder_depth=2, head_width=256, head_depth=2)
 
     def ladder(self, horizon: int) -> tuple[int, ...]:
         """The cut-off ``core[s]`` of each iteration for a chunk of ``horizon`` tokens."""

@@ -127,13 +127,15 @@ class TokenDiffusion:
     """The head's Gaussian diffusion over ``T`` steps (cosine schedule, ε-prediction)."""
 
     def __init__(self, train_steps: int = 1000, sample_steps: int = 10, sampler: str = "ancestral",
-                 learn_sigma: bool = True) -> None:
+                 learn_sigma: bool = True, clip_denoised: bool = False) -> None:
         self.train_steps = train_steps
         self.sample_steps = sample_steps
         self.learn_sigma = learn_sigma
         common = dict(num_train_timesteps=train_steps, beta_schedule="squaredcos_cap_v2", clip_sample=False,
                       prediction_type="epsilon", timestep_spacing="leading", steps_offset=0)
         self.train_scheduler = DDPMScheduler(variance_type="learned_range" if learn_sigma else "fixed_small", **common)
+        # clip_denoised: clamp x̂0 to [−1, 1] in each sampling step (off, as the authors and MAR)
+        common = {**common, "clip_sample": bool(clip_denoised), "clip_sample_range": 1.0}
         if sampler == "ddim":
             self.sample_scheduler: Any = DDIMScheduler(set_alpha_to_one=True, **common)
         else:
@@ -193,8 +195,12 @@ class TokenDiffusion:
         return loss + torch.where(t == 0, nll, kl)
 
     def sample(self, net: DiffusionHead, noise: torch.Tensor, z: torch.Tensor, c: torch.Tensor,
-               generator: torch.Generator | None = None) -> torch.Tensor:
-        """Tokens ``(M, Da)`` from ``noise (M, Da)`` through the sampling timesteps (the head's x_T = ``noise``)."""
+               generator: torch.Generator | None = None, steps: list[torch.Tensor] | None = None) -> torch.Tensor:
+        """Tokens ``(M, Da)`` from ``noise (M, Da)`` through the sampling timesteps (the head's x_T = ``noise``).
+
+        ``steps``: when a list, each reverse step's result ``x_{t−1} (M, Da)`` is appended to it (the
+        last one is the returned tokens); None (the default) records nothing.
+        """
         sched = self.sample_scheduler
         x = noise
         zc = net.embed_condition(z, c)
@@ -203,4 +209,6 @@ class TokenDiffusion:
             if self.sampler == "ddim" or not self.learn_sigma:
                 out = out[:, :x.shape[1]]
             x = sched.step(out, t, x, generator=generator).prev_sample
+            if steps is not None:
+                steps.append(x)
         return x

@@ -226,6 +226,19 @@ class DiffusionPolicy(nn.Module):
         """``[(t, f_t, ω_t)]``; DP3: ``f_t = N``, ``ω_t = 1``."""
         return [(t, self.cfg.horizon, 1.0) for t in timesteps]
 
+    def _initial_noise(
+        self, b: int, generator: torch.Generator | None, initial_noise: torch.Tensor | None
+    ) -> torch.Tensor:
+        """``x_T (B, N, Da)``: ``initial_noise`` as float32 on the policy's device when given (its shape
+        checked), else ``generator``'s next standard normal draw (so equally seeded methods share it)."""
+        shape = (b, self.cfg.horizon, self.cfg.action_dim)
+        if initial_noise is None:
+            return torch.randn(shape, generator=generator, device=self.device)
+        x = torch.as_tensor(initial_noise, device=self.device).float()
+        if tuple(x.shape) != shape:
+            raise ObservationError(f"initial_noise must have shape {shape}, got {tuple(x.shape)}")
+        return x
+
     @torch.no_grad()
     def predict_action(
         self,
@@ -245,13 +258,7 @@ class DiffusionPolicy(nn.Module):
         """
         cond = self.encode_obs(obs)
         b = cond.shape[0]
-        shape = (b, self.cfg.horizon, self.cfg.action_dim)
-        if initial_noise is None:
-            x = torch.randn(shape, generator=generator, device=self.device)
-        else:
-            x = torch.as_tensor(initial_noise, device=self.device).float()
-            if tuple(x.shape) != shape:
-                raise ObservationError(f"initial_noise must have shape {shape}, got {tuple(x.shape)}")
+        x = self._initial_noise(b, generator, initial_noise)
         with self._sample_lock, batch_folded_conv(self._folds(b)):
             sched = self._sample_scheduler
             # set_timesteps before reading the schedule: the reference code read it first, so its

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -63,11 +64,15 @@ class FreqPolicy(DiffusionPolicy):
     """FreqPolicy on the DP3 observation encoder (``cfg.settings``: :class:`FreqPolicySettings`)."""
 
     uses_cutoff = False  # FreqPolicy's cut-off is its own ladder, not FGO's f_t (registry: uses_cutoff=False)
+    record_head_steps = True
+    """With ``trace=True``, also record the head's reverse steps inside each iteration
+    (``extras["head_steps"]``, ``extras["head_timesteps"]``); set False for a lighter trace."""
 
     def __init__(self, cfg: PolicyConfig) -> None:
         super().__init__(cfg)
         s = cfg.settings
-        self.diffusion = TokenDiffusion(s.head_train_steps, s.head_sample_steps, s.head_sampler, s.learn_sigma)
+        self.diffusion = TokenDiffusion(s.head_train_steps, s.head_sample_steps, s.head_sampler, s.learn_sigma,
+                                        s.clip_denoised)
         self.core = s.ladder(cfg.horizon)
         self.n_masked = s.masked_counts(cfg.horizon)
 
@@ -131,40 +136,45 @@ class FreqPolicy(DiffusionPolicy):
             obs: ``{key: (B, To, *shape)}`` raw units.
             generator: torch RNG; its first draw is ``x_T`` (the head's start at iteration 0, as
                 DP3's initial noise), then the token order, then the head's starts and step noise.
-            trace: also return a :class:`DenoiseTrace`, one step per iteration (does not change the result).
+            trace: also return a :class:`DenoiseTrace`, one step per iteration (does not change the
+                result). Each step's ``extras``: ``masked``/``filled`` ``(N,)`` bool (the tokens masked
+                on entry / fixed by this iteration) and, with :attr:`record_head_steps`,
+                ``head_steps (S_head, N, Da)``, the head's ``x_{t−1}`` after each of its reverse steps at
+                every token of batch row 0 (the last is the step's ``output``; the low-pass that hands
+                the chunk on reads all N), and ``head_timesteps (S_head,)``, each step's ``t``.
             initial_noise: optional ``(B, N, Da)`` head start of iteration 0 instead of a draw.
         """
         obs_t = self._obs_tokens(obs)
         b, n, d = obs_t.shape[0], self.cfg.horizon, self.cfg.action_dim
         shape = (b, n, d)
-        if initial_noise is None:
-            x_T = torch.randn(shape, generator=generator, device=self.device)
-        else:
-            x_T = torch.as_tensor(initial_noise, device=self.device).float()
-            if tuple(x_T.shape) != shape:
-                raise ObservationError(f"initial_noise must have shape {shape}, got {tuple(x_T.shape)}")
+        x_T = self._initial_noise(b, generator, initial_noise)
         orders = torch.argsort(torch.rand(b, n, generator=generator, device=self.device), dim=1)
         record = DenoiseTrace(self.cfg.policy, n, self.display_f_base, to_numpy(x_T).copy(),
                               branch_labels=self.branch_labels) if trace else None
         tokens = torch.zeros(shape, device=self.device)
         mask = torch.ones(b, n, dtype=torch.bool, device=self.device)
+        head_steps = record is not None and self.record_head_steps
         with self._sample_lock:  # the head's scheduler keeps its timesteps
             for s, c_s in enumerate(self.core):
                 c = torch.full((b,), c_s, device=self.device, dtype=torch.long)
                 z = self.unet.mae(tokens, obs_t, c, mask)
                 noise = x_T if s == 0 else torch.randn(shape, generator=generator, device=self.device)
+                inner: list[torch.Tensor] | None = [] if head_steps else None
                 sampled = self.diffusion.sample(self.unet.head, noise.reshape(b * n, d), z.reshape(b * n, -1),
-                                                c.repeat_interleave(n), generator).reshape(shape)
+                                                c.repeat_interleave(n), generator, steps=inner).reshape(shape)
                 handed = low_pass(sampled, self.core[s + 1]) if s + 1 < len(self.core) else sampled
                 mask_next = order_mask(orders, self.n_masked[s])
                 nxt = torch.where(mask_next[..., None], torch.zeros_like(handed), handed)
                 if record is not None:
                     x, out = to_numpy(tokens), to_numpy(sampled)
+                    extras = {"masked": to_numpy(mask[0]).copy(), "filled": to_numpy(mask[0] & ~mask_next[0]).copy()}
+                    if inner:  # batch row 0: the first N of the head's B·N tokens
+                        extras["head_steps"] = to_numpy(torch.stack([x_j[:n] for x_j in inner]))
+                        extras["head_timesteps"] = np.asarray(self.diffusion.timesteps()[:len(inner)], np.int64)
                     record.steps.append(DenoiseStep(
                         index=s, timestep=s, cutoff=int(c_s), weight=1.0, sample=x, sample_base=x, sample_fine=x,
                         output_base=out, output_fine=out, output=out, pred_original=to_numpy(handed),
-                        evaluated=("fine",),
-                        extras={"masked": to_numpy(mask[0]).copy(), "filled": to_numpy(mask[0] & ~mask_next[0]).copy()}))
+                        evaluated=("fine",), extras=extras))
                 tokens, mask = nxt, mask_next
         chunk = self.normalizer.unnormalize("action", tokens)
         if record is not None:

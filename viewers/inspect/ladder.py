@@ -5,7 +5,11 @@ A trace is a *ladder trace* when its method's registry entry declares it
 (``extra=(("trace_steps", "ladder"),)``, read with :func:`is_ladder_method`) or, for a method
 that is not registered with it, when its steps carry a token mask ``extras["masked"]`` (``(N,)``
 bool, True = still to be filled when the iteration starts). A step may also carry
-``extras["filled"]`` (``(N,)`` bool, the tokens this iteration fixes). No method is named here.
+``extras["filled"]`` (``(N,)`` bool, the tokens this iteration fixes) and ``extras["head_steps"]``
+(``(S_head, N, Da)``, the per-token head's ``x_{t−1}`` after each of its reverse steps inside the
+iteration, batch row 0, normalised units; ``extras["head_timesteps"]`` ``(S_head,)`` their ``t``),
+shown as small multiples, one text row per head step (:func:`head_steps_block`). No method is
+named here.
 
 Everything is plain text (Markdown) for the Inspect tab's bands/numbers sections and the .rrd's
 ``trace/ladder`` document.
@@ -21,6 +25,8 @@ LADDER_CAPABILITY = ("trace_steps", "ladder")
 """The registry ``extra`` item that says a method's trace has one step per ladder iteration."""
 KNOWN, FILLED, MASKED = "■", "▣", "□"
 """Token cells: known on entry to the iteration, filled by it, still masked after it."""
+LEVELS = "▁▂▃▄▅▆▇█"
+"""Value cells of a head step, lowest to highest on the iteration's symmetric scale ``±a``."""
 
 
 def is_ladder_method(method: str) -> bool:
@@ -52,6 +58,44 @@ def token_row(extras: dict[str, np.ndarray], horizon: int) -> str:
     masked = np.asarray(extras["masked"], bool).reshape(-1)[:horizon]
     filled = np.asarray(extras.get("filled", np.zeros_like(masked)), bool).reshape(-1)[:horizon]
     return "".join(KNOWN if not m else (FILLED if f else MASKED) for m, f in zip(masked, filled))
+
+
+def value_row(x: np.ndarray, scale: float) -> str:
+    """One :data:`LEVELS` cell per value of ``x (N,)`` on ``[−scale, scale]`` (values beyond it clamp)."""
+    u = (np.clip(np.asarray(x, np.float64) / max(scale, 1e-12), -1.0, 1.0) + 1.0) / 2.0
+    return "".join(LEVELS[int(round(v * (len(LEVELS) - 1)))] for v in u)
+
+
+def head_steps_block(extras: dict[str, np.ndarray], horizon: int, dim: int = 0) -> list[str]:
+    """Small multiples of the head's reverse steps inside one ladder iteration: a code block with one
+    row per head step ``j`` ("head step j of S_head" as ``j/S``, its ``t``), one :data:`LEVELS`
+    cell per token of action dimension ``dim`` on the iteration's scale ``±max|x|``, and the RMS
+    distance to the last step over the tokens the iteration fills; under it the token row
+    (:func:`token_row`). Empty when ``extras`` has no ``"head_steps"``."""
+    if "head_steps" not in extras:
+        return []
+    h = np.asarray(extras["head_steps"], np.float64)[:, :horizon]  # (S_head, N, Da)
+    d = int(np.clip(dim, 0, h.shape[2] - 1))
+    x = h[:, :, d]
+    steps = len(x)
+    ts = [int(t) for t in np.asarray(extras.get("head_timesteps", np.arange(steps)[::-1])).reshape(-1)]
+    ts = (ts + list(range(steps)))[:steps]
+    scale = float(np.abs(x).max()) or 1.0
+    filled = np.asarray(extras.get("filled", np.ones(x.shape[1], bool)), bool).reshape(-1)[:x.shape[1]]
+    sw, tw = len(f"{steps}/{steps}"), max(1, *(len(str(t)) for t in ts))
+    rows = [f"{'step':>{sw}}  {'t':>{tw}}  {'dim ' + str(d):<{x.shape[1]}}  rms"]
+    for j in range(steps):
+        rms = float(np.sqrt(np.mean((h[j, filled] - h[-1, filled]) ** 2))) if filled.any() else 0.0
+        rows.append(f"{f'{j + 1}/{steps}':>{sw}}  {ts[j]:>{tw}}  {value_row(x[j], scale)}  {rms:.2f}")
+    row = token_row(extras, horizon)
+    if row:
+        rows.append(f"{'tokens':<{sw + tw + 4}}{row}")
+    lo, hi = float(h[-1].min()), float(h[-1].max())
+    outside = " (outside [−1, 1]: the head's output is not clipped, docs/methods/freqpolicy.md)" if lo < -1 or hi > 1 else ""
+    return [f"the head's {steps} reverse steps inside this iteration (head step j of {steps}, its t; one cell "
+            f"per token of dim {d}, {LEVELS[0]}…{LEVELS[-1]} = −{scale:.2f}…+{scale:.2f} normalised; rms to the "
+            f"last step over the {int(filled.sum())} tokens it fills); the last step spans [{lo:.2f}, {hi:.2f}]{outside}:",
+            "```", *rows, "```"]
 
 
 def _uses_cutoff(t: Any) -> bool:
@@ -95,7 +139,21 @@ def ladder_lines(pair: Any, step: int) -> list[str]:
     return lines
 
 
-def ladder_markdown(pair: Any, step: int) -> str:
-    """:func:`ladder_lines` under a heading, or "" when no ladder trace is in ``pair``."""
+def ladder_markdown(pair: Any, step: int, dim: int = 0) -> str:
+    """:func:`ladder_lines` under a heading, then each ladder trace's head steps inside its
+    iteration (:func:`head_steps_block` of action dimension ``dim``), or "" when no ladder trace is
+    in ``pair``."""
+    from viewers.inspect.plots import md_label
+
     lines = ladder_lines(pair, step)
-    return ("**Cut-off ladders at this step**  \n" + "  \n".join(lines)) if lines else ""
+    if not lines:
+        return ""
+    text = "**Cut-off ladders at this step**  \n" + "  \n".join(lines)
+    for t in pair.traces.values():
+        if not is_ladder(t):
+            continue
+        s = min(step, t.n_steps - 1)
+        block = head_steps_block(getattr(t.trace.steps[s], "extras", None) or {}, t.horizon, dim)
+        if block:
+            text += f"\n\n{md_label(t)} iteration {s}, " + "\n".join(block)
+    return text

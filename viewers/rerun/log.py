@@ -21,7 +21,9 @@ the thread). Entity paths and timelines are documented in ``docs/rerun.md``; the
   per step, "FGO at step k is on the manifold of cut-off f_t; FreqPolicy at iteration s is at
   cut-off core[s]" and the iteration's token row (``viewers.inspect.ladder``);
 - ``trace/<policy>/extras/<key>``: a step's method-specific ``extras`` arrays (a 1-D array as a
-  ``BarChart``, a scalar as ``Scalars``, anything else as a ``Tensor``).
+  ``BarChart``, a scalar as ``Scalars``, anything else as a ``Tensor``); FreqPolicy's
+  ``extras/head_steps`` is a ``Tensor`` ``(head_step, chunk, dim)`` per iteration, the head's
+  ``x_{t−1}`` after each of its reverse steps (normalised), ``extras/head_timesteps`` their ``t``.
 """
 
 from __future__ import annotations
@@ -50,6 +52,8 @@ COLORS = {
     "executed": (231, 76, 60),
 }
 """RGB colour of each chunk's path (the Inspect tab uses the same)."""
+EXTRA_DIM_NAMES = {"head_steps": ("head_step", "chunk", "dim")}
+"""Axis names of a multi-dimensional step ``extras`` array, by key (FreqPolicy's head steps inside an iteration)."""
 
 
 class RerunLogError(FGOStudioError):
@@ -212,7 +216,8 @@ def log_extras(rec: Any, t: Any) -> None:
             elif a.ndim == 1:
                 rec.log(ent, rr.BarChart(a))
             else:
-                rec.log(ent, rr.Tensor(a))
+                names = EXTRA_DIM_NAMES.get(key)
+                rec.log(ent, rr.Tensor(a, dim_names=list(names) if names and len(names) == a.ndim else None))
 
 
 def log_ladder(rec: Any, pair: Any) -> None:
