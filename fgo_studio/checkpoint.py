@@ -26,6 +26,16 @@ on save and on load (for a 91 MB paper-size checkpoint about 0.05 s on a CPU wit
 0.5 s on one without). Files written before this field existed
 (no ``integrity`` entry) load as before, unchecked; the field is optional, so ``format_version``
 stays 1 and older fgo_studio versions read the new files.
+
+Weights-only files (``*.weights.pt``, :func:`save_weights_only`, :func:`export_weights`). For
+evaluation and sharing, a training also writes ``checkpoints/latest.weights.pt`` and
+``checkpoints/best.weights.pt`` beside the resumable ``latest.pt``/``best.pt``: the same layout and
+digest, with ``state_dict`` = the EMA weights, ``ema_state_dict`` = ``None`` and ``extra`` cut to the
+step, the best validation loss and the training config plus ``weights_only: True`` (no optimiser, LR
+schedule or RNG state). :func:`load_checkpoint` loads them like any checkpoint (same policy, same
+predictions as the full file with ``use_ema=True``); they cannot be resumed. At cpu-small a
+weights-only file is about a quarter of the full one (the full one holds live weights, EMA weights
+and AdamW's two moments).
 """
 
 from __future__ import annotations
@@ -128,6 +138,7 @@ def save_checkpoint(
     policy: Any,
     ema_model: Any | None = None,
     extra: dict[str, Any] | None = None,
+    weights_out: str | os.PathLike[str] | None = None,
 ) -> Path:
     """Atomically write ``policy`` (and optionally its EMA copy) to ``path``.
 
@@ -136,23 +147,108 @@ def save_checkpoint(
         policy: a :class:`~fgo_studio.policies.DiffusionPolicy`.
         ema_model: the EMA copy (``PolicyEMA.model``), or None.
         extra: trainer state (step, optimiser, LR schedule, RNG); tensors and plain values only.
+        weights_out: also write the weights-only file of the same content there
+            (:func:`weights_only_payload`, naming ``path`` and its digest as its source), after ``path``.
     """
-    payload = {
+    payload = _write(path, {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "config": json.dumps(policy.cfg.to_dict()),
         "policy": policy.cfg.policy,
-        "state_dict": {k: v.detach().cpu() for k, v in policy.state_dict().items()},
-        "ema_state_dict": None if ema_model is None else {k: v.detach().cpu() for k, v in ema_model.state_dict().items()},
+        "state_dict": _cpu(policy.state_dict()),
+        "ema_state_dict": None if ema_model is None else _cpu(ema_model.state_dict()),
         "normalizer": policy.normalizer.stats(),
         "versions": _versions(),
         "extra": extra or {},
-    }
+    })
+    if weights_out is not None:
+        _write(weights_out, weights_only_payload(payload, source=Path(path).name))
+    return Path(path)
+
+
+def _cpu(sd: dict[str, Any]) -> dict[str, Any]:
+    return {k: v.detach().cpu() for k, v in sd.items()}
+
+
+def _write(path: str | os.PathLike[str], payload: dict[str, Any]) -> dict[str, Any]:
+    """Add the content digest to ``payload``, write it atomically to ``path``; returns ``payload``."""
     payload["integrity"] = {"scheme": INTEGRITY_SCHEME, "sha256": content_sha256(payload)}
     buf = io.BytesIO()
     torch.save(payload, buf)
     atomic_write_bytes(path, buf.getvalue())
+    return payload
+
+
+# --- weights-only checkpoints ----------------------------------------------------------------------
+WEIGHTS_SUFFIX = ".weights.pt"
+"""How a weights-only checkpoint's name ends: ``checkpoints/best.pt`` → ``checkpoints/best.weights.pt``."""
+EXTRA_KEPT = ("step", "best_val", "train_config", "world_size")
+"""The trainer-state entries a weights-only file keeps (plain values, a few hundred bytes): where the
+weights came from. Optimiser, LR schedule, RNG and EMA-decay state are dropped."""
+
+
+def weights_path(path: str | os.PathLike[str]) -> Path:
+    """The weights-only name beside a checkpoint: ``.../best.pt`` → ``.../best.weights.pt`` (idempotent)."""
+    p = Path(path)
+    if p.name.endswith(WEIGHTS_SUFFIX):
+        return p
+    return p.with_name((p.name[:-3] if p.name.endswith(".pt") else p.name) + WEIGHTS_SUFFIX)
+
+
+def is_weights_only(raw: dict[str, Any]) -> bool:
+    """Whether a read checkpoint (:func:`read_checkpoint`'s dict) is a weights-only file."""
+    extra = raw.get("extra") or {}
+    return isinstance(extra, dict) and bool(extra.get("weights_only"))
+
+
+def weights_only_payload(raw: dict[str, Any], source: str | None = None) -> dict[str, Any]:
+    """A weights-only payload from a full one (:func:`read_checkpoint`'s dict, or one being written).
+
+    ``state_dict`` becomes the EMA weights when the file has them (what evaluation loads), else the
+    live ones; ``ema_state_dict`` is ``None``; ``extra`` keeps only :data:`EXTRA_KEPT` plus
+    ``weights_only: True``, ``weights: "ema"|"live"`` and ``source`` (the full file's name and
+    digest). Config, normaliser and versions are copied, so :func:`load_checkpoint` rebuilds the
+    same policy and its predictions equal the full file's with ``use_ema=True``.
+    """
+    ema = raw.get("ema_state_dict")
+    old_extra = raw.get("extra") or {}
+    extra = {k: old_extra[k] for k in EXTRA_KEPT if k in old_extra}
+    extra.update(weights_only=True, weights="ema" if ema else "live")
+    if source is not None:
+        extra["source"] = str(source)
+    if isinstance(raw.get("integrity"), dict) and isinstance(raw["integrity"].get("sha256"), str):
+        extra["source_sha256"] = raw["integrity"]["sha256"]
+    return {
+        "format": FORMAT, "format_version": FORMAT_VERSION, "config": raw["config"], "policy": raw.get("policy"),
+        "state_dict": ema if ema else raw["state_dict"], "ema_state_dict": None,
+        "normalizer": raw.get("normalizer", {}), "versions": raw.get("versions", _versions()), "extra": extra,
+    }
+
+
+def save_weights_only(path: str | os.PathLike[str], policy: Any, ema_model: Any | None = None,
+                      extra: dict[str, Any] | None = None, source: str | None = None) -> Path:
+    """Atomically write the weights-only checkpoint of ``policy`` (its EMA weights when given) to ``path``.
+
+    The file holds config, weights, normaliser and versions (about a quarter of a full checkpoint,
+    which adds the live weights and AdamW's two moments); see :func:`weights_only_payload`.
+    """
+    raw = {"config": json.dumps(policy.cfg.to_dict()), "policy": policy.cfg.policy,
+           "state_dict": _cpu(policy.state_dict()),
+           "ema_state_dict": None if ema_model is None else _cpu(ema_model.state_dict()),
+           "normalizer": policy.normalizer.stats(), "versions": _versions(), "extra": extra or {}}
+    _write(path, weights_only_payload(raw, source))
     return Path(path)
+
+
+def export_weights(src: str | os.PathLike[str], out: str | os.PathLike[str] | None = None) -> Path:
+    """Write the weights-only copy of checkpoint ``src`` (checked on read) to ``out``
+    (default :func:`weights_path` of ``src``); returns ``out``."""
+    raw = read_checkpoint(src)
+    out = weights_path(src) if out is None else Path(out)
+    if Path(out).resolve() == Path(src).resolve():
+        raise ConfigError(f"--out {out} is the checkpoint being exported; choose another file")
+    _write(out, weights_only_payload(raw, source=Path(src).name))
+    return Path(out)
 
 
 @dataclass
@@ -247,5 +343,5 @@ def load_checkpoint(
         detail = " ".join(str(e).split())  # torch's message spans several lines; one line here
         raise CheckpointError(f"{path}: weights do not match the stored config ({detail[:300]})") from e
     policy.to(map_location).eval()
-    return Checkpoint(policy=policy, config=cfg, extra=raw.get("extra", {}), raw=raw, path=Path(path),
-                      uses_ema=bool(use_ema and raw.get("ema_state_dict")))
+    ema = bool(use_ema and raw.get("ema_state_dict")) or (raw.get("extra") or {}).get("weights") == "ema"
+    return Checkpoint(policy=policy, config=cfg, extra=raw.get("extra", {}), raw=raw, path=Path(path), uses_ema=ema)

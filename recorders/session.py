@@ -17,6 +17,7 @@ Everything that touches the env runs on the thread that calls :meth:`RecordingSe
 
 from __future__ import annotations
 
+import gc
 import os
 import queue
 import threading
@@ -67,6 +68,13 @@ class SessionConfig:
     """Safety: largest target rotation per control step [rad]."""
     timing_window: int = 2400
     """Control steps kept for the jitter and latency figures (2 minutes at 20 Hz)."""
+    rt_priority: int = 10
+    """With ``realtime``, run the loop thread under the round-robin real-time policy (SCHED_RR) at
+    this priority (1–99) where the OS allows it (root, CAP_SYS_NICE, or an ``rtprio`` limit of at
+    least this much), restored when :meth:`RecordingSession.run` returns; 0 or not allowed: the
+    normal policy. On a loaded 2-core machine this is what keeps the 20 Hz loop on time (the
+    kernel's autogroups make a thread's nice value useless against other terminals' programs):
+    docs/notebook/2026-12-18-recorder-under-load.md."""
 
 
 @dataclass
@@ -81,6 +89,21 @@ class EpisodeRecord:
     source: str
     seed: int
     duration_s: float
+
+
+def _restore_policy(policy: int, param) -> None:
+    """Give the calling thread back its scheduling policy. Without CAP_SYS_NICE the kernel keeps
+    the reset-on-fork flag once set (sched(7)), so it is kept then; never raises."""
+    for p in (policy, policy | getattr(os, "SCHED_RESET_ON_FORK", 0)):
+        try:
+            os.sched_setscheduler(0, p, param)
+            return
+        except OSError:
+            continue
+
+
+def _no_mark(t: float) -> None:
+    """The phase mark when no :class:`PhaseLog` is set."""
 
 
 @dataclass
@@ -105,6 +128,86 @@ class LoopTiming:
                 "step_ms": {"p50": pct(self.step_time, 50), "p99": pct(self.step_time, 99)}}
 
 
+PHASES = ("poll", "handle", "observe", "env_step", "post", "listeners")
+"""The parts of one control step, in order (wall time each, :class:`PhaseLog`): ``poll`` the
+source and drain the command queue, ``handle`` its events and commands (a save's dataset append
+and a reset fall here), ``observe`` the pre-action observation into the episode buffer (recording
+only), ``env_step`` the MuJoCo steps of one control period, ``post`` the action bookkeeping (and
+the save at the step limit), ``listeners`` the UI callbacks."""
+
+
+def _runq_ns(fd: int | None) -> int:
+    """Run-queue wait so far [ns] of the thread that opened ``fd`` (/proc/thread-self/schedstat,
+    second field; its first, the on-CPU time, is updated only at ticks: ``time.thread_time`` is exact)."""
+    return 0 if fd is None else int(os.pread(fd, 128, 0).split()[1])
+
+
+class PhaseLog:
+    """Where the time of each control period goes: one row per period (off unless the owner sets
+    ``session.phases = PhaseLog()`` before :meth:`RecordingSession.run`; ``fgo-studio bench record``
+    does).
+
+    A row (all seconds) holds ``late`` (step start − its schedule), ``slept`` (the sleep asked
+    for), ``wake_runq`` (run-queue wait during that sleep and wake: the thread was runnable but the
+    OS gave it no core), the wall time of each phase of :data:`PHASES`, ``busy`` (step start →
+    end, their sum), ``cpu`` and ``runq`` (the loop thread's on-CPU and run-queue-wait time within
+    ``busy``: ``time.thread_time`` and the kernel's per-thread schedstat; ``busy − cpu − runq`` is time blocked: the
+    GIL, a lock, I/O) and ``gc`` (collector pauses in any thread of the process overlapping the
+    period, from ``gc.callbacks``; a collection holds the GIL). Without /proc (not Linux) the
+    schedstat fields are 0.
+    """
+
+    def __init__(self) -> None:
+        self.rows: list[dict] = []
+        self.gc_s = 0.0
+        """Collector pause time so far [s] (any thread)."""
+        self.gc_runs = 0
+        self._gc_t0 = 0.0
+        self.marks: list[float] = []
+        """Phase end times of the step in progress (monotonic [s]), filled by ``step``."""
+
+    def _gc(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._gc_t0 = time.perf_counter()
+        else:
+            self.gc_s += time.perf_counter() - self._gc_t0
+            self.gc_runs += 1
+
+    def __enter__(self) -> "PhaseLog":
+        gc.callbacks.append(self._gc)
+        try:
+            self._fd = os.open("/proc/thread-self/schedstat", os.O_RDONLY)  # the loop thread's own
+        except OSError:
+            self._fd = None
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._gc in gc.callbacks:
+            gc.callbacks.remove(self._gc)
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def sample(self) -> tuple[int, int, float]:
+        """``(thread CPU ns, run-queue wait ns, GC pause s)`` now (call on the loop thread)."""
+        return time.thread_time_ns(), _runq_ns(self._fd), self.gc_s
+
+    def add(self, late: float, slept: float, t_start: float, s0: tuple, s1: tuple, s2: tuple) -> None:
+        """One period: sleep began at sample ``s0``, the step started at ``t_start`` (sample ``s1``)
+        and ended now (``s2``); ``marks`` holds the phase ends (missing ones: the step returned early)."""
+        m = self.marks
+        t_end = m[-1] if len(m) == len(PHASES) else time.monotonic()
+        m = m + [t_end] * (len(PHASES) - len(m))
+        row = {"late": late, "slept": slept, "wake_runq": (s1[1] - s0[1]) * 1e-9}
+        prev = t_start
+        for name, t in zip(PHASES, m):
+            row[name] = t - prev
+            prev = t
+        row.update(busy=t_end - t_start, cpu=(s2[0] - s1[0]) * 1e-9, runq=(s2[1] - s1[1]) * 1e-9, gc=s2[2] - s0[2])
+        self.rows.append(row)
+        self.marks = []
+
+
 class RecordingSession:
     """Records episodes from ``source`` in ``env`` into the dataset at ``config.out``.
 
@@ -116,6 +219,9 @@ class RecordingSession:
     """
 
     def __init__(self, env, source: Source, config: SessionConfig = SessionConfig(), log: Callable[[str], None] | None = None) -> None:
+        if getattr(env.spec, "action_space", ACTION_SPACE) != ACTION_SPACE:
+            raise ConfigError(f"recording by hand is off for task {env.spec.name!r}: its {env.spec.action_space!r} actions (the hand's "
+                              f"joint targets) have no gizmo mapping; record it with `fgo-studio generate` (docs/tasks.md)")
         self.env = env
         self.source = source
         self.config = config
@@ -147,6 +253,10 @@ class RecordingSession:
         self._last_index = -1
         self.resets = 0
         """Scene resets so far (a viewer moves its gizmo to the new pose when this changes)."""
+        self.loop_priority = "normal"
+        """The loop thread's scheduling while :meth:`run` runs (``SCHED_RR 10``, or ``normal ...``)."""
+        self.phases: PhaseLog | None = None
+        """Set to a :class:`PhaseLog` before :meth:`run` to time every period's phases."""
         self.reset_scene(new_episode=True)
 
     # --- the dataset -----------------------------------------------------------------------------
@@ -299,6 +409,7 @@ class RecordingSession:
         now = time.monotonic() if now is None else now
         if self.stopped:
             return False
+        mark = self.phases.marks.append if self.phases is not None else _no_mark
         with self.lock:
             cmd = self.source.poll(self.env, now, self._target_pos.copy(), self._target_R.copy())
             names = list(cmd.events)
@@ -307,6 +418,7 @@ class RecordingSession:
                     names.append(self._commands.get_nowait())
                 except queue.Empty:
                     break
+            mark(time.monotonic())
             was_reset = False
             for name in names:
                 was_reset = self._handle(name) or was_reset
@@ -315,6 +427,7 @@ class RecordingSession:
             if self.config.episodes is not None and len(self.saved) >= self.config.episodes:
                 self.stopped = True
                 return False
+            mark(time.monotonic())
             if was_reset:  # the command was meant for the old scene
                 return True
             if cmd.engaged and cmd.pos is not None:
@@ -336,12 +449,15 @@ class RecordingSession:
                 b["joint_pos"].append(pipe.joint_positions())
                 b["timestamp"].append(time.monotonic() - self._t0)
             t_apply = time.monotonic()
+            mark(t_apply)
             if cmd.t_input is not None:
                 self.timing.latency.append(t_apply - cmd.t_input)
             if cmd.t_sent is not None:
                 self.timing.latency_sent.append(t_apply - cmd.t_sent)
             _, info = self.env.step(action, observe=False)
-            self.timing.step_time.append(time.monotonic() - t_apply)
+            t_stepped = time.monotonic()
+            mark(t_stepped)
+            self.timing.step_time.append(t_stepped - t_apply)
             self._target_pos, self._target_R, self._gripper = pos, R, g
             if rec:
                 self._buf["action"].append(action)
@@ -351,19 +467,59 @@ class RecordingSession:
                     self.log(f"episode reached the step limit ({self.max_steps}); saving it")
                     self.save()
             self.timing.steps += 1
+            mark(time.monotonic())
         for fn in self.listeners:
             fn(self)
+        mark(time.monotonic())
         return not self.stopped
 
     def run(self, stop: threading.Event | None = None) -> None:
-        """Step until stopped (an event, ``config.episodes`` saved, or ``stop`` set), paced in real time."""
+        """Step until stopped (an event, ``config.episodes`` saved, or ``stop`` set), paced in real time.
+
+        Paced, the calling thread runs under SCHED_RR at ``config.rt_priority`` where allowed
+        (``self.loop_priority`` says what it got) and gets its old policy back on return.
+        """
+        restore = self._raise_priority() if self.config.realtime else None
+        try:
+            if self.phases is not None:
+                with self.phases:  # opened on this thread: its schedstat is the loop thread's
+                    self._run(stop, self.phases)
+            else:
+                self._run(stop, None)
+        finally:
+            if restore is not None:
+                _restore_policy(*restore)
+
+    def _raise_priority(self) -> tuple | None:
+        """Put the calling thread under SCHED_RR; returns its old ``(policy, param)`` or None."""
+        prio = int(self.config.rt_priority)
+        if prio <= 0 or not hasattr(os, "SCHED_RR"):
+            self.loop_priority = "normal"
+            return None
+        try:
+            old = (os.sched_getscheduler(0), os.sched_getparam(0))  # 0: the calling thread (Linux)
+            # RESET_ON_FORK: a process started from this thread (a listener's job) runs normally
+            os.sched_setscheduler(0, os.SCHED_RR | getattr(os, "SCHED_RESET_ON_FORK", 0),
+                                  os.sched_param(min(prio, os.sched_get_priority_max(os.SCHED_RR))))
+        except OSError as e:
+            self.loop_priority = f"normal (SCHED_RR not allowed: {e.strerror or e})"
+            self.log("real-time priority not allowed (run as root, or give your user an rtprio limit of "
+                     f"{prio} or more); the loop may miss periods on a busy CPU")
+            return None
+        self.loop_priority = f"SCHED_RR {prio}"
+        return old
+
+    def _run(self, stop: threading.Event | None, phases: PhaseLog | None) -> None:
         dt = self.spec.dt
         deadline = time.monotonic()
         while not (stop is not None and stop.is_set()):
+            s0 = phases.sample() if phases is not None else None
             now = time.monotonic()
+            slept = late = 0.0
             if self.config.realtime:
                 if now < deadline:
-                    time.sleep(deadline - now)
+                    slept = deadline - now
+                    time.sleep(slept)
                     now = time.monotonic()
                 late = now - deadline
                 self.timing.jitter.append(abs(late))
@@ -372,7 +528,14 @@ class RecordingSession:
                     self.timing.dropped += missed
                     deadline += missed * dt
                 deadline += dt
-            if not self.step(now):
+            if phases is None:
+                if not self.step(now):
+                    break
+                continue
+            s1 = phases.sample()
+            go_on = self.step(now)
+            phases.add(late, slept, now, s0, s1, phases.sample())
+            if not go_on:
                 break
 
     def close(self) -> None:
@@ -385,4 +548,4 @@ class RecordingSession:
         """JSON-ready summary for the user: state, counts, timing, the source's own status."""
         return {"state": self.state, "episode_steps": self.episode_steps, "saved": len(self.saved),
                 "dataset_episodes": self.store.n_episodes, "discarded": self.discarded,
-                "limited_steps": self.limited_steps, "timing": self.timing.summary(), "source": self.source.status()}
+                "limited_steps": self.limited_steps, "loop_priority": self.loop_priority, "timing": self.timing.summary(), "source": self.source.status()}

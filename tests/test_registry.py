@@ -115,10 +115,12 @@ def test_tasks_come_from_one_table():
     from fgo_studio.sim.experts.square import SquareExpert
     from fgo_studio.sim.tasks import TASKS, get_task, task_names
 
-    assert task_names() == tuple(TASKS) == ("lift", "stack", "can", "square", "stack_three")
+    assert task_names() == tuple(TASKS) == ("lift", "stack", "can", "square", "stack_three", "three_piece_assembly",
+                                            "adroit_hammer", "adroit_door", "adroit_pen")
     assert expert_tasks() == task_names() and expert_class("square") is SquareExpert
     assert {n: get_task(n).demos for n in task_names()} == {"lift": 20, "stack": 40, "can": 50, "square": 40,
-                                                            "stack_three": 50}  # paper, appendix
+                                                            "stack_three": 50, "three_piece_assembly": 50,
+                                                            "adroit_hammer": 10, "adroit_door": 10, "adroit_pen": 10}  # paper
     with pytest.raises(ConfigError, match="unknown task 'nope'"):
         get_task("nope")
 

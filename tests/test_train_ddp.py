@@ -55,7 +55,8 @@ def test_torchrun_two_gloo_processes(tmp_path):
     assert json.loads((run / "config.json").read_text())["world_size"] == 2
     ck = load_checkpoint(run / "checkpoints" / "latest.pt")
     assert ck.extra["step"] == 4 and ck.extra["world_size"] == 2
-    assert {x.name for x in (run / "checkpoints").glob("*.pt")} == {"step_0000002.pt", "step_0000004.pt", "latest.pt", "best.pt"}
+    assert {x.name for x in (run / "checkpoints").glob("*.pt")} == {"step_0000002.pt", "step_0000004.pt", "latest.pt", "best.pt",
+                                                                 "latest.weights.pt", "best.weights.pt"}
 
 
 @pytest.mark.slow

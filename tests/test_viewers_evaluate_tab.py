@@ -50,19 +50,33 @@ def test_eval_from_the_page_table_matches_results_and_rollout_plays(app, page):
     set_input(page, ev.episodes, "Episodes", "2", 2)
     set_input(page, ev.max_steps, "Max steps", "10", 10)
     press(page, "Start evaluation")
-    wait_until(lambda: len(ev.results) == 1, timeout=240, what="the evaluation to finish")
+    seen: list[str] = []  # the tab's own progress line while the job runs (viewers.studio.jobs_view.TabJobs)
+
+    def finished() -> bool:
+        seen.extend(ev.job_lines.lines[:1])
+        return len(ev.results) == 1
+
+    wait_until(finished, timeout=240, what="the evaluation to finish")
     [(job, res)] = ev.results.items()
+    assert seen and seen[-1].startswith(f"**eval** `{job}`") and " %" in seen[-1], seen
+    assert any("ETA" in s and " / 4" in s for s in seen), seen  # 2 episodes x 2 checkpoints
+    assert ev.job_lines.lines == [] and not ev.job_lines.element.visible  # gone when the job ended
     on_disk = read_json(app.ctx.runs_dir / job / "results.json")
     assert on_disk["seeds"] == [0, 1] and len(on_disk["checkpoints"]) == 2
     # every number of the results file is in the page's table, with n
     page.get_by_text("JerkRMS (rad/s³)").first.wait_for()
-    table = page.locator("table").first.inner_text()
+    table = " ".join(page.locator("table").first.inner_text().replace("\xa0", " ").split())  # cells break before '±'
     for c in on_disk["checkpoints"]:
         a = c["aggregate"]
         for cell in (format_mean_std(a["success_rate"], 1, scale=100.0), format_mean_std(a["atv"], 4),
                      format_mean_std(a["jerk_rms"], 2), format_mean_std(a["latency_ms"], 1)):
             assert cell in table, (cell, table)
     assert [r["n"] for r in ev.rows] == [2, 2]
+    # short checkpoint labels, the full path on hover, and a table as wide as the panel (no sideways scroll)
+    cell = page.locator("table span[title]").first
+    assert cell.inner_text() in ("tiny-fgo/latest", "tiny-dp3/latest") and "/checkpoints/latest.pt (step " in cell.get_attribute("title")
+    widths = page.evaluate("() => { const t = document.querySelector('table'); return [t.scrollWidth, t.parentElement.clientWidth]; }")
+    assert widths[0] <= widths[1], widths
     assert page.locator(".jerk-bar").count() == 2 and page.locator(".success-bar").count() == 2
 
     # rollout playback: the stored states move the robot; the planned chunk is drawn

@@ -1,5 +1,6 @@
 """CLI commands of the data layer: ``generate``, ``dataset info``, ``dataset verify``, ``dataset render``,
-``dataset import-robosuite``, ``dataset migrate``, ``dataset adopt``, ``dataset export-dp3`` (entry points in ``pyproject.toml``).
+``dataset import-robosuite``, ``dataset migrate``, ``dataset adopt``, ``dataset export-dp3``, ``experts import-dapg``
+(entry points in ``pyproject.toml``).
 
 Each is ``main(argv, prog) -> int`` with a frozen dataclass parsed by tyro; heavy modules are
 imported inside. Bad input raises ``DatasetError``/``ConfigError``, which the front door prints
@@ -43,6 +44,9 @@ class GenerateConfig:
     of the clouds, so the points fall on the arm and the objects."""
     progress: bool = True
     """Show a progress bar."""
+    expert: str = ""
+    """Demonstrator: empty for the task's scripted expert, or 'dapg:PATH.npz' for a DAPG policy
+    converted by 'fgo-studio experts import-dapg' (Adroit tasks)."""
 
 
 @dataclass(frozen=True)
@@ -212,7 +216,8 @@ def generate_main(argv: list[str], prog: str) -> int:
     from fgo_studio.data.generate import generate_dataset
 
     r = generate_dataset(cfg.task, cfg.episodes, cfg.noise, cfg.seed, cfg.out, cfg.obs, progress=cfg.progress,
-                         n_points=cfg.points or None, camera_size=cfg.camera_size or None, drop_static=cfg.drop_static)
+                         n_points=cfg.points or None, camera_size=cfg.camera_size or None, drop_static=cfg.drop_static,
+                         expert_spec=cfg.expert)
     print(f"{r['path']}: {r['n_episodes']} episodes ({r['new_episodes']} new, {r['failed_attempts']} failed expert attempts not saved)")
     return 0
 
@@ -277,4 +282,40 @@ def import_main(argv: list[str], prog: str) -> int:
             print(f"{what}: {note} ({len(demos)} demos{': ' + ', '.join(demos[:5]) if len(demos) < len(per_demo) else ''})")
     if r["splits"]:
         print("splits: " + ", ".join(f"{k} ({len(v)} episodes)" for k, v in sorted(r["splits"].items())))
+    return 0
+
+
+@dataclass(frozen=True)
+class ImportDapgConfig:
+    """Convert a DAPG policy pickle (aravindr93/hand_dapg, mjrl MLP) to a plain .npz, never running pickled code."""
+
+    file: tyro.conf.Positional[str]
+    """The user's DAPG policy pickle, e.g. hammer-v0.pickle."""
+    out: str
+    """Converted policy (.npz) to write; use it as 'generate --expert dapg:OUT'."""
+    task: str = ""
+    """Optional: check the sizes fit this Adroit task (adroit_hammer, adroit_door, adroit_pen) and measure its success."""
+    episodes: int = 0
+    """With --task: episodes of mean-action rollouts to measure (0 = only check the sizes)."""
+    seed: int = 0
+    """With --episodes: episode i resets with seed + i."""
+
+
+def import_dapg_main(argv: list[str], prog: str) -> int:
+    cfg = tyro.cli(ImportDapgConfig, args=argv, prog=prog)
+    from fgo_studio.errors import ConfigError
+    from fgo_studio.sim.experts import dapg
+
+    if cfg.episodes and not cfg.task:
+        raise ConfigError("--episodes measures the policy on a task; add --task adroit_hammer|adroit_door|adroit_pen")
+    w = dapg.read_dapg_pickle(cfg.file)
+    policy = dapg.DapgPolicy(w)
+    if cfg.task:
+        dapg.check_task(policy, cfg.task)
+    dapg.save_npz(w, cfg.out, source=f"{cfg.file} sha256:{dapg.sha256_of(cfg.file)}")
+    print(f"{cfg.out}: DAPG MLP {' -> '.join(map(str, w.layer_sizes))} ({w.nonlinearity}) from {cfg.file}")
+    if cfg.task and cfg.episodes:
+        r = dapg.evaluate(policy, cfg.task, episodes=cfg.episodes, seed=cfg.seed)
+        print(f"{cfg.task} ({r['gym_id']}, horizon {r['horizon']}): success {r['success_dapg']:.0%} over {r['episodes']} episodes "
+              f"by the DAPG rule (success on more than {r['success_steps_rule']} steps), {r['success_any']:.0%} on at least one step")
     return 0

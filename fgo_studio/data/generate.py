@@ -53,6 +53,7 @@ def generate_dataset(
     n_points: int | None = None,
     camera_size: int | None = None,
     drop_static: bool | None = None,
+    expert_spec: str = "",
 ) -> dict[str, Any]:
     """Record ``episodes`` successful expert episodes into the store at ``out`` (resumes).
 
@@ -68,6 +69,10 @@ def generate_dataset(
         progress: show a tqdm bar over episodes.
         cameras, n_points, camera_size, drop_static: override the task's point-cloud settings
             (``obs_mode="pointcloud"`` only; recorded in the ``render`` attribute).
+        expert_spec: ``""`` for the task's scripted expert, or ``"dapg:PATH.npz"`` for a DAPG
+            policy converted by ``fgo-studio experts import-dapg`` (Adroit tasks; the dataset's
+            ``source`` stays ``"scripted"``, its ``generation`` attribute records ``expert``
+            ``"DapgExpert"`` and this ``expert_spec``).
 
     Returns ``{"path", "n_episodes", "new_episodes", "failed_attempts"}``.
     """
@@ -86,9 +91,18 @@ def generate_dataset(
 
     get_task(task)  # ConfigError listing the tasks
     spec = render_spec(task, cameras, n_points, camera_size, drop_static)
-    expert = make_expert(task)
+    if expert_spec:
+        from fgo_studio.sim.experts.dapg import parse_expert
+
+        expert = parse_expert(expert_spec, task)
+    else:
+        expert = make_expert(task)
+    if noise != "none" and spec.action_space != ACTION_SPACE:
+        raise ConfigError(f"task {task!r} has {spec.action_space!r} actions; its experts take noise 'none' only (human noise acts on the 10-D arm action)")
     noise_model, noise_attrs = _noise(noise)
     settings = {"seed": int(seed), "obs_mode": obs_mode, "expert": type(expert).__name__}
+    if expert_spec:
+        settings["expert_spec"] = expert_spec
     out = os.fspath(out)
     if os.path.exists(out):
         store = ReplayStore.open(out, mode="a")
@@ -104,7 +118,7 @@ def generate_dataset(
             raise DatasetError(f"{out!r} was generated with {found}; cannot resume it with {want}; choose another --out")
     else:
         store = ReplayStore.create(out, {
-            "task": task, "control_rate": float(spec.control_freq), "action_space": ACTION_SPACE,
+            "task": task, "control_rate": float(spec.control_freq), "action_space": spec.action_space,
             "source": "scripted", "noise": noise_attrs, "model_seed": MODEL_SEED,
             "episode_length": spec.episode_length,
             "generation": {**settings, "episode_seeds": [], "failed_attempts": 0},

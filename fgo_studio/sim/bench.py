@@ -123,7 +123,7 @@ def main(argv: list[str], prog: str) -> int:
     bar.update()
     env.close()
     bar.update()
-    if cfg.robosuite_cameras:
+    if cfg.robosuite_cameras and not spec.env_factory:  # robosuite's own camera observations (robosuite tasks only)
         res["robosuite_camera_obs_step_s"] = _robosuite_camera_step_s(spec, 10)
         res["robosuite_camera_obs_no_reflection_step_s"] = _robosuite_camera_step_s(spec, 10, reflections=False)
         bar.update()
@@ -133,7 +133,8 @@ def main(argv: list[str], prog: str) -> int:
         t = time.perf_counter()
         steps, wins = 0, 0
         for i in range(cfg.episodes):
-            ep, ok = record_episode(env, expert, noise=HumanNoise(), rng=np.random.default_rng(i), render=True, seed=i)
+            noise = HumanNoise() if not spec.env_factory else None  # the noise acts on the arm's 10-D action
+            ep, ok = record_episode(env, expert, noise=noise, rng=np.random.default_rng(i), render=True, seed=i)
             steps += len(ep["action"])
             wins += ok
             bar.update()

@@ -185,4 +185,13 @@ def make_env(task: str | TaskSpec = "lift", obs_mode: ObsMode = "lowdim", seed: 
         render: force the depth renderer on/off (default: on for ``"pointcloud"``).
     """
     spec = get_task(task) if isinstance(task, str) else task
+    if spec.env_factory:  # a task on another simulator stack (TaskSpec.env_factory)
+        import importlib
+
+        module, _, attr = spec.env_factory.partition(":")
+        try:
+            factory = getattr(importlib.import_module(module), attr)
+        except (ImportError, AttributeError) as e:
+            raise ConfigError(f"task {spec.name!r}: cannot import its environment {spec.env_factory} ({e})") from e
+        return factory(spec, obs_mode=obs_mode, seed=seed, render=render)
     return SimEnv(spec, obs_mode=obs_mode, seed=seed, render=render)

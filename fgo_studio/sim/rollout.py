@@ -99,11 +99,12 @@ def record_episode(
         action = noise.command(expert, env) if noise is not None else expert.act(env)
         _, info = env.step(action, observe=False)
         ep["action"].append(action)
-        ep["action_delta"].append(info["action_delta"])
+        if "action_delta" in info:  # robosuite tasks; the Adroit tasks' actions have no delta form
+            ep["action_delta"].append(info["action_delta"])
         held = held + 1 if info["success"] else 0
         success = success or info["success"]
         if stop_on_success and held >= env.spec.success_hold:
             break
     dtypes = {SIM_STATE_KEY: np.float64, "joint_pos": np.float64, "timestamp": np.float64}
-    out = {k: np.asarray(v, dtype=dtypes.get(k, np.float32)) for k, v in ep.items()}
+    out = {k: np.asarray(v, dtype=dtypes.get(k, np.float32)) for k, v in ep.items() if len(v) or k != "action_delta"}
     return out, bool(success)

@@ -66,6 +66,14 @@ class TaskSpec:
     expert: str = ""
     """``"package.module:ClassName"`` of the task's scripted expert (imported on first use by
     :func:`fgo_studio.sim.experts.make_expert`); empty when the task has none."""
+    env_factory: str = ""
+    """``"package.module:function"`` that builds the env instead of robosuite, called as
+    ``function(spec, obs_mode=, seed=, render=)`` and returning an object with
+    :class:`fgo_studio.sim.env.SimEnv`'s methods (the Adroit tasks,
+    :func:`fgo_studio.sim.envs.adroit.make_adroit_env`); empty for robosuite tasks."""
+    action_space: str = "abs_pos3_rot6d_gripper1"
+    """The dataset ``action_space`` attribute of the task's actions (the 10-D absolute action of
+    docs/interfaces.md for robosuite tasks)."""
     demos: int = 50
     """Demonstrations per task in the paper's protocol (its appendix table of task
     configurations: Lift 20, Can 50, Square 40, Stack 40)."""
@@ -167,6 +175,69 @@ TASKS: dict[str, TaskSpec] = {
         object_keys=("cubeA_pos", "cubeB_pos", "cubeC_pos"),
         expert="fgo_studio.sim.experts.stack_three:StackThreeExpert",
         demos=50,
+    ),
+    # MimicGen's Three Piece Assembly on robosuite 1.5 (docs/tasks.md). The crop holds the
+    # pieces' placement range (±0.22 m) plus their half extent; the authors' box was not readable.
+    "three_piece_assembly": TaskSpec(
+        name="three_piece_assembly",
+        env_name="ThreePieceAssembly",
+        env_module="fgo_studio.sim.envs.three_piece_assembly",
+        crop_min=(-0.32, -0.32, 0.805),
+        crop_max=(0.32, 0.32, 1.25),
+        n_points=512,
+        episode_length=500,
+        object_keys=("base_pos", "piece_1_pos", "piece_2_pos"),
+        expert="fgo_studio.sim.experts.three_piece_assembly:ThreePieceAssemblyExpert",
+        demos=50,
+    ),
+    # Adroit on gymnasium-robotics 1.4.2 with DP3's cameras, crops, agent_pos and action repeat 2
+    # (fgo_studio/sim/envs/adroit_scene.py, docs/tasks.md). The clouds are cropped in DP3's own
+    # frame; crop_min/crop_max are that crop as a world box (z > 0.001 / 0.001 / 0.01 m). 50 Hz:
+    # 2 x 10 ms per action; the episodes end at mj_envs' horizons, 200 / 200 / 100 simulator steps.
+    "adroit_hammer": TaskSpec(
+        name="adroit_hammer",
+        env_name="AdroitHandHammer-v1",
+        env_factory="fgo_studio.sim.envs.adroit:make_adroit_env",
+        action_space="adroit_joint_targets_normalized",
+        cameras=("top",),
+        camera_sizes=(("top", 84),),
+        crop_min=(-10.0, -10.0, 0.001),
+        crop_max=(10.0, 10.0, 10.1),
+        n_points=512,
+        episode_length=100,
+        control_freq=50.0,
+        expert="fgo_studio.sim.experts.adroit_hammer:AdroitHammerExpert",
+        demos=10,
+    ),
+    "adroit_door": TaskSpec(
+        name="adroit_door",
+        env_name="AdroitHandDoor-v1",
+        env_factory="fgo_studio.sim.envs.adroit:make_adroit_env",
+        action_space="adroit_joint_targets_normalized",
+        cameras=("top",),
+        camera_sizes=(("top", 84),),
+        crop_min=(-10.0, -10.0, 0.001),
+        crop_max=(10.0, 10.0, 10.5),
+        n_points=512,
+        episode_length=100,
+        control_freq=50.0,
+        expert="fgo_studio.sim.experts.adroit_door:AdroitDoorExpert",
+        demos=10,
+    ),
+    "adroit_pen": TaskSpec(
+        name="adroit_pen",
+        env_name="AdroitHandPen-v1",
+        env_factory="fgo_studio.sim.envs.adroit:make_adroit_env",
+        action_space="adroit_joint_targets_normalized",
+        cameras=("vil_camera",),
+        camera_sizes=(("vil_camera", 84),),
+        crop_min=(-10.0, -10.8, 0.01),
+        crop_max=(10.0, 9.2, 10.8),
+        n_points=512,
+        episode_length=50,
+        control_freq=50.0,
+        expert="fgo_studio.sim.experts.adroit_pen:AdroitPenExpert",
+        demos=10,
     ),
 }
 DEFAULT_TASK = "lift"

@@ -23,7 +23,9 @@ holder's pid and host, exit code 2), on every rank.
 Checkpoint files are never written in place: ``step_XXXXXXX.pt`` is written by
 :func:`fgo_studio.checkpoint.save_checkpoint` (temporary file, fsync, ``os.replace``) and
 ``latest.pt`` / ``best.pt`` are hard links to it, each (re)pointed by linking a temporary name and
-``os.replace``-ing it (:func:`_link_or_copy`). A rewrite of any of these names therefore makes a
+``os.replace``-ing it (:func:`_link_or_copy`). Beside them, ``latest.weights.pt`` and
+``best.weights.pt`` hold the EMA weights without the optimiser (for evaluation and sharing; about a
+quarter of the size), written the same way. A rewrite of any of these names therefore makes a
 new inode and leaves the files other names point at untouched; only bit rot of the one inode
 reaches all its names, and the checkpoint's content digest reports it on load.
 
@@ -371,7 +373,7 @@ class Trainer:
 
     def checkpoint(self, tag_best: bool = False) -> Path:
         """Write ``step_XXXXXXX.pt`` with the full trainer state; point ``latest.pt`` (and ``best.pt``) at it."""
-        from fgo_studio.checkpoint import save_checkpoint
+        from fgo_studio.checkpoint import save_checkpoint, weights_path
 
         extra = {
             "step": self.step_n, "best_val": self.best_val, "train_config": self.cfg.to_dict(),
@@ -379,11 +381,15 @@ class Trainer:
             "lr_scheduler": self.lr_sched.state_dict(), "rng": _rng_state(self.gen),
             "ema": self.ema.state_dict() if self.ema is not None else None,
         }
+        # beside it latest.weights.pt: the EMA weights, config and normaliser without the optimiser
+        # (for evaluation and sharing); best.weights.pt links to the best step's, as best.pt does
+        latest_w, best_w = weights_path(self.run.latest), weights_path(self.run.best)
         path = save_checkpoint(self.run.step_checkpoint(self.step_n), self.policy,
-                               ema_model=self.ema.model if self.ema else None, extra=extra)
+                               ema_model=self.ema.model if self.ema else None, extra=extra, weights_out=latest_w)
         _link_or_copy(path, self.run.latest)
         if tag_best:
             _link_or_copy(path, self.run.best)
+            _link_or_copy(latest_w, best_w)
         if self.cfg.keep_checkpoints:
             from trainers.train.retention import prune_checkpoints
 

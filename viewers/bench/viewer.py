@@ -10,6 +10,10 @@
    are handed to viser's websocket queue (server side).
 3. .rrd throughput: a synthetic point-cloud dataset (``--episodes`` episodes of ``--steps``
    frames, two 512-point clouds per frame) logged with ``fgo-studio log dataset``'s writer.
+4. With ``--browser`` (or ``--browser-only``): the studio in headless Chromium with software WebGL
+   at ``--browser-viewport``, full and light scene (:mod:`viewers.bench.browser_frames`): the
+   frame time and step-text lag while Simulation plays, and Inspect's scrub (key press → the
+   new step on the page), p50/p95, and the ratios light/full of the same run.
 """
 
 from __future__ import annotations
@@ -49,6 +53,16 @@ class BenchViewerArgs:
     """Skip the slider latency (no robosuite scene)."""
     json: bool = False
     """Also print one JSON line."""
+    browser: bool = False
+    """Also time the studio in headless Chromium (software WebGL), full and light scene (viewers.bench.browser_frames)."""
+    browser_only: bool = False
+    """Run only the browser part (no traces, slider or .rrd)."""
+    browser_viewport: tuple[int, int] = (1400, 900)
+    """Browser window size [px] for --browser."""
+    browser_seconds: float = 15.0
+    """Seconds of Simulation playback timed per scene for --browser."""
+    browser_scrubs: int = 10
+    """Inspect step-slider key presses timed per scene for --browser."""
     workflow: bool = False
     """Also time the studio workflow (viewers.bench.workflow): start command to a usable page, and the
     Replay frame rate alone and while two trainings (the baseline and registry.DEFAULT_METHOD) run."""
@@ -145,6 +159,8 @@ def main(argv: list[str], prog: str) -> int:
         raise ConfigError(f"unknown presets {bad}; available: {sorted(NETWORK_PRESETS)}")
     if a.threads:
         torch.set_num_threads(a.threads)
+    if a.browser_only:
+        return _browser_part(a)
     methods = bench_methods(a.methods)
     out: dict = {"bench": "viewer", "torch_threads": torch.get_num_threads(), "methods": list(methods),
                  "baseline": DEFAULT_BASELINE, "trace": {}}
@@ -181,6 +197,22 @@ def main(argv: list[str], prog: str) -> int:
         rr = out["replay"]
         print(f"Replay playback: {rr['alone_fps']:.1f} frames/s alone, {rr['two_trainings_fps']:.1f} frames/s with "
               f"{rr['trainings_running']} trainings running (ratio {rr['ratio']:.2f}; control rate 20 Hz)")
+    if a.browser:
+        from viewers.bench.browser_frames import browser_frames, report_lines
+
+        out["browser"] = browser_frames(a.browser_viewport, a.browser_seconds, a.browser_scrubs)
+        print("\n".join(report_lines(out["browser"])))
+    if a.json:
+        print(json.dumps(out))
+    return 0
+
+
+def _browser_part(a: BenchViewerArgs) -> int:
+    """``--browser-only``: the browser figures and, with ``--json``, one JSON line."""
+    from viewers.bench.browser_frames import browser_frames, report_lines
+
+    out = {"bench": "viewer", "browser": browser_frames(a.browser_viewport, a.browser_seconds, a.browser_scrubs)}
+    print("\n".join(report_lines(out["browser"])))
     if a.json:
         print(json.dumps(out))
     return 0

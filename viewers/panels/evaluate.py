@@ -5,9 +5,12 @@
   ``lowpass8``, ``ensemble``). One ``eval`` job runs per baseline, every checkpoint on the same
   seeds (``trainers.evaluate.runner``); each job's folder keeps ``results.json`` and every episode
   under ``rollouts/``.
+- **Progress**: one line per queued or running evaluation of this tab (percent, episodes, ETA;
+  :class:`viewers.studio.jobs_view.TabJobs`), gone when it ends.
 - **Results**: one row per checkpoint and baseline of every finished evaluation: success rate,
   ATV, JerkRMS and latency as mean ± std with n, read from the job's ``results.json``; beside
-  it a bar chart of JerkRMS and success.
+  it a bar chart of JerkRMS and success. A checkpoint shows as its short label
+  (``qs-1345-fgo/latest``, :mod:`viewers.widgets.checkpoint_label`), the full path on hover.
 - **Rollout playback**: pick an episode; its stored states play in the scene (sim worker, at the
   control rate) with the executed end-effector path and the chunk planned at that step drawn.
 
@@ -17,6 +20,7 @@ rollout runs on the compute worker.
 
 from __future__ import annotations
 
+import html
 import logging
 import threading
 import time
@@ -27,6 +31,8 @@ import numpy as np
 
 from viewers.panels.base import PlayingPanel
 from viewers.widgets.numbers import checked_int, range_text, watch
+from viewers.studio.jobs_view import TabJobs
+from viewers.widgets.checkpoint_label import checkpoint_cell, checkpoint_label, run_label
 from viewers.widgets.path_picker import find_checkpoints
 from viewers.widgets.status import md_escape
 
@@ -53,7 +59,9 @@ def result_rows(job_id: str, results: dict[str, Any]) -> list[dict[str, Any]]:
         rows.append({
             "job": job_id,
             "method": f"{c['policy']}{'' if base == 'none' else ' + ' + base}",
-            "checkpoint": f"{Path(c['checkpoint']).parent.parent.name}/{Path(c['checkpoint']).name}",
+            "checkpoint": checkpoint_label(c["checkpoint"], compact=True),
+            "checkpoint_path": str(c["checkpoint"]),
+            "step": c.get("step"),
             "success": format_mean_std(a["success_rate"], 1, scale=100.0),
             "atv": format_mean_std(a["atv"], 4),
             "jerk_rms": format_mean_std(a["jerk_rms"], 2),
@@ -65,11 +73,35 @@ def result_rows(job_id: str, results: dict[str, Any]) -> list[dict[str, Any]]:
     return rows
 
 
-def results_markdown(rows: list[dict[str, Any]]) -> str:
-    head = "| method | checkpoint | success (%) | ATV | JerkRMS (rad/s³) | latency (ms) | n |\n|---|---|---|---|---|---|---|\n"
-    return head + "".join(
-        f"| {md_escape(r['method'])} | {md_escape(r['checkpoint'])} | {r['success']} | {r['atv']} | {r['jerk_rms']} | "
-        f"{r['latency_ms']} | {r['n']} |\n" for r in rows)
+TABLE_CSS = ("<style>.fgo-results{border-collapse:collapse;width:100%;font-size:0.8em;line-height:1.25}"
+             ".fgo-results th,.fgo-results td{padding:3px 2px;border-bottom:1px solid rgba(128,128,128,0.3);"
+             "vertical-align:top}.fgo-results th{text-align:left;font-weight:600}"
+             ".fgo-results td.num{text-align:right}.fgo-results td.run{max-width:10em}"
+             ".fgo-results .ck{display:block;opacity:0.75;white-space:nowrap;overflow:hidden;text-overflow:ellipsis}</style>")
+"""Compact cells so the table fits the control panel (issue #27: it needed a sideways scroll): the
+first column is at most 10em wide, a longer checkpoint label ends in "…" (the full path is its hover
+text), and a mean ± std breaks before the ``±`` only."""
+NO_RESULTS = "<div style='font-size:0.8em;color:#888'>No finished evaluations yet.</div>"
+
+
+def _mean_std_cell(text: str) -> str:
+    """``0.0123 ± 0.0021`` with a no-break space after ``±``, so a narrow cell breaks before ``±`` only."""
+    return html.escape(text).replace("± ", "±&nbsp;")
+
+
+def results_html(rows: list[dict[str, Any]]) -> str:
+    """The results table (HTML): method above its checkpoint's short label (full path and step on
+    hover), then success, ATV, JerkRMS and latency as mean ± std, and n."""
+    if not rows:
+        return NO_RESULTS
+    head = ("<tr><th>method · checkpoint</th><th>success (%)</th><th>ATV</th><th>JerkRMS (rad/s³)</th>"
+            "<th>latency (ms)</th><th>n</th></tr>")
+    body = "".join(
+        f"<tr><td class='run'><b>{html.escape(r['method'])}</b><br><span class='ck'>"
+        f"{checkpoint_cell(r.get('checkpoint_path', r['checkpoint']), r.get('step'))}</span></td>"
+        + "".join(f"<td class='num'>{_mean_std_cell(r[k])}</td>" for k in ("success", "atv", "jerk_rms", "latency_ms"))
+        + f"<td class='num'>{int(r['n'])}</td></tr>" for r in rows)
+    return f"{TABLE_CSS}<table class='fgo-results'><thead>{head}</thead><tbody>{body}</tbody></table>"
 
 
 def bars_html(rows: list[dict[str, Any]]) -> str:
@@ -83,7 +115,8 @@ def bars_html(rows: list[dict[str, Any]]) -> str:
     for r in rows:
         jw, sw = 100.0 * r["jerk_mean"] / top, 100.0 * r["success_mean"]
         out.append(
-            f"<div style='margin-top:4px'>{r['method']} · {r['checkpoint']}</div>"
+            f"<div style='margin-top:4px' title='{html.escape(r.get('checkpoint_path', r['checkpoint']), quote=True)}'>"
+            f"{html.escape(r['method'])} · {html.escape(r['checkpoint'])}</div>"
             f"<div style='display:flex;gap:4px'>"
             f"<div style='flex:1;background:#eee'><div class='jerk-bar' style='width:{jw:.1f}%;background:#d62728;"
             f"color:white;white-space:nowrap'>{r['jerk_mean']:.1f}</div></div>"
@@ -131,10 +164,12 @@ class EvaluatePanel(PlayingPanel):
             self.baseline_boxes = {b: gui.add_checkbox(f"Baseline: {b}", initial_value=b == "none") for b in BASELINES}
             self.start_button = gui.add_button("Start evaluation")
         self.add_status("")
+        # one progress line per queued or running evaluation (kind, %, episodes, ETA), gone when it ends
+        self.job_lines = TabJobs(gui, lambda r: r.kind == "eval")
         watch(self.episodes, "Episodes", self.show_error, 1, MAX_EPISODES, on_ok=self._clear_field_error)
         self._running_shown: list[str] = []
         with gui.add_folder("Results"):
-            self.table = gui.add_markdown("No finished evaluations yet.")
+            self.table = gui.add_html(NO_RESULTS)
             self.bars = gui.add_html(bars_html([]))
         with gui.add_folder("Rollout playback"):
             self.rollout_pick = gui.add_dropdown("Episode", options=(NO_ROLLOUT,), initial_value=NO_ROLLOUT)
@@ -223,7 +258,9 @@ class EvaluatePanel(PlayingPanel):
         self._refresh_checkpoints()
         changed = False
         running = []
-        for r in self.ctx.jobs.tick():  # settles ended jobs (whichever tabs are built)
+        recs = self.ctx.jobs.tick()  # settles ended jobs (whichever tabs are built)
+        self.job_lines.update(recs)
+        for r in recs:
             if r.kind != "eval":
                 continue
             if r.state in ("queued", "running"):
@@ -245,14 +282,14 @@ class EvaluatePanel(PlayingPanel):
         if changed:
             self.rows = [row for job, res in sorted(self.results.items(), reverse=True) for row in result_rows(job, res)]
             with self.server.atomic():
-                self.table.content = results_markdown(self.rows) if self.rows else "No finished evaluations yet."
+                self.table.content = results_html(self.rows)
                 self.bars.content = bars_html(self.rows)
                 options = (NO_ROLLOUT, *sorted(self._rollouts, reverse=True))
                 current = self.rollout_pick.value
                 self.rollout_pick.options = options
                 self.rollout_pick.value = current if current in options else NO_ROLLOUT
         if running and not (self.status and self.status.last_error):
-            self.set_status(f"Running: {', '.join(md_escape(j) for j in running)} (progress in the Train tab's job list).")
+            self.set_status(f"Running: {', '.join(md_escape(j) for j in running)} (progress below).")
         elif self._running_shown and not running and self.status and self.status.content.startswith("Running:"):
             # the jobs ended: the line says so instead of "Running: ..." forever
             self.set_status(f"Finished: {', '.join(md_escape(j) for j in self._running_shown)} (results below).")
@@ -268,7 +305,7 @@ class EvaluatePanel(PlayingPanel):
         with self.ckpt_folder:
             for p in new:
                 rel = Path(p).relative_to(self.ctx.runs_dir)
-                self._ckpt_boxes[p] = gui.add_checkbox(str(rel.parts[0]), initial_value=False, hint=str(rel))
+                self._ckpt_boxes[p] = gui.add_checkbox(run_label(rel.parts[0], compact=True), initial_value=False, hint=str(p))
         self.no_ckpt.visible = False
 
     # --- rollout playback ---------------------------------------------------------------------------

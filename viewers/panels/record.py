@@ -4,7 +4,8 @@ browser keyboard (viser hotkeys) or a VR pose stream, through :class:`recorders.
 Start opens (or continues) the dataset and starts the session; it then steps on the sim worker
 as a ticker at the control rate, states first. Save / Discard / Re-record / Reset drive its state
 machine, and so do the source's own events (VR buttons, the P/F/R/Y keys). Stop ends the session
-and queues the existing render job, which fills in the point clouds from the stored states.
+and queues the existing render job, which fills in the point clouds from the stored states; a
+line under the status shows that job while it runs (:class:`viewers.studio.jobs_view.TabJobs`).
 The tab shows the episode list, the loop jitter, the stream address, its connection state and
 the rejected-message counts. "Live point clouds" shows the clouds of the current state at
 :data:`LIVE_CLOUD_HZ`, for display only: the sim worker only copies the state (microseconds), and
@@ -15,12 +16,14 @@ rendering and a frame still rendering when the next is due is skipped, not queue
 
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
 from viewers.panels.base import Panel, md_escape
+from viewers.studio.jobs_view import TabJobs
 
 TICKER = "record"
 INPUTS = ("gizmo", "keyboard", "vr")
@@ -70,6 +73,8 @@ class RecordPanel(Panel):
         self.success_button = gui.add_button("Mark success", disabled=True)
         self.stop_button = gui.add_button("Stop session", disabled=True, hint="Close the dataset and queue the point-cloud render job.")
         self.add_status("Choose an input and press **Start recording**.")
+        # the point-cloud render jobs this tab queued: one progress line each while it runs
+        self.job_lines = TabJobs(gui, lambda r: r.kind == "render")
         self.stream_md = gui.add_markdown("")
         self.episodes_md = gui.add_markdown("")
         with gui.add_folder("Key map (keyboard input)", expand_by_default=False):
@@ -267,9 +272,23 @@ class RecordPanel(Panel):
             try:
                 rec = self.ctx.jobs.submit("render", {"argv": [out]})
                 self.ctx.notify("Record", f"{saved} episodes saved; point clouds queued as job {rec.id}")
+                threading.Thread(target=self._follow_jobs, name="studio-record-jobs", daemon=True).start()
             except Exception as e:
                 self.show_error(e)
         self.refresh()
+
+    def _follow_jobs(self, interval_s: float = 1.0) -> None:
+        """Update the render jobs' progress lines every ``interval_s`` until none is queued or running."""
+        while True:
+            try:
+                if not self.job_lines.update(self.ctx.jobs.list()):
+                    return
+            except Exception:  # noqa: BLE001 - a display thread: log, stop
+                import logging
+
+                logging.getLogger(__name__).exception("Record: job progress failed")
+                return
+            time.sleep(interval_s)
 
     def _close_session(self) -> None:
         s, src = self.session, self.source

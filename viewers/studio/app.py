@@ -53,6 +53,8 @@ class StudioApp:
         token: token browsers must present (``?token=``); ``None``: none on loopback, generated
             otherwise; empty: ``ConfigError``. Checked by :class:`~viewers.studio.auth.AuthFront`.
         certfile, keyfile: PEM certificate and key: serve https/wss (through the front).
+        light_scene: start with the light scene (:mod:`viewers.studio.light_scene`: no shadows,
+            no environment map, collision meshes for fine bodies); the Display folder toggles it.
     """
 
     def __init__(
@@ -68,6 +70,7 @@ class StudioApp:
         token: str | None = None,
         certfile: str | None = None,
         keyfile: str | None = None,
+        light_scene: bool = False,
     ) -> None:
         import viser
         from mjviser import ViserMujocoScene
@@ -76,6 +79,7 @@ class StudioApp:
         from trainers.jobs.manager import JobManager
         from viewers.studio.context import StudioContext
         from viewers.panels import PANELS
+        from viewers.studio.light_scene import LightScene, prepare_model
         from viewers.studio.scene_colors import scene_model
         from viewers.studio.tab_layers import TabLayers
         from viewers.studio.workers import Worker
@@ -101,10 +105,16 @@ class StudioApp:
                 self.front.start()
             self.server.gui.configure_theme(control_width="large")  # plots and tables need the room (issue #27: ~300 px plots at "medium")
             # a copy of the model whose textured boxes carry their texture's colour (viewers.studio.scene_colors)
-            self.scene = ViserMujocoScene(self.server, scene_model(self.env.raw.sim.model._model), num_envs=1)
+            model = scene_model(self.env.raw.sim.model._model)
+            coarse = prepare_model(model)  # collision geoms of fine-mesh bodies coloured for the light scene
+            self.scene = ViserMujocoScene(self.server, model, num_envs=1)
             self._show_only_visual_geoms()
-            self.server.initial_camera.position = CAMERA_POSITION
-            self.server.initial_camera.look_at = CAMERA_LOOK_AT
+            self.light = LightScene(self.server, self.scene, coarse)
+            if light_scene:
+                self.light.apply(True)
+            view = getattr(self.env, "studio_view", None)  # an env's own viewpoint (the Adroit tasks: table at z = 0)
+            self.server.initial_camera.position = view[0] if view else CAMERA_POSITION
+            self.server.initial_camera.look_at = view[1] if view else CAMERA_LOOK_AT
             self.worker = Worker(rate_hz=self.env.spec.control_freq, on_error=self._on_worker_error, name="studio-sim")
             self.compute = Worker(rate_hz=self.env.spec.control_freq, on_error=self._on_worker_error, name="studio-compute")
             self.workspace = Path(workspace).expanduser().resolve()
@@ -116,6 +126,7 @@ class StudioApp:
                 options={"dataset": dataset},
             )
             self.server.gui.add_markdown(f"**FGO Studio** · task `{self.env.spec.name}`")
+            self.light.attach_gui(light_scene)  # the software-WebGL notice and Display ▸ Light scene
             tabs = self.server.gui.add_tab_group()
             classes = PANELS if panels is None else panels
             # each tab's scene layer (/replay, /inspect, ...) exists before its panel draws (viewers.studio.tab_layers)
@@ -133,7 +144,8 @@ class StudioApp:
     def _show_only_visual_geoms(self) -> None:
         scene = self.scene
         scene.camera_tracking_enabled = False  # the world frame stays put; the table is the reference
-        scene.geom_groups_visible = [g in VISUAL_GEOM_GROUPS for g in range(6)]
+        groups = getattr(self.env, "visual_geom_groups", VISUAL_GEOM_GROUPS)  # Adroit: 0-2 (objects in group 0)
+        scene.geom_groups_visible = [g in groups for g in range(6)]
         scene.site_groups_visible = [False] * 6
         # mjviser has no public setter for the group lists; this is what its own group GUI calls.
         with scene._update_lock:

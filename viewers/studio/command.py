@@ -5,6 +5,7 @@
     .venv/bin/fgo-studio studio --task stack --dataset data/stack.zarr
     .venv/bin/fgo-studio studio --host 0.0.0.0        # reachable from other machines, with a login token
     .venv/bin/fgo-studio studio --host 0.0.0.0 --certfile cert.pem --keyfile key.pem   # over https
+    .venv/bin/fgo-studio studio --light-scene         # for a browser without a GPU (software WebGL)
 
 The terminal shows the URL, the workspace and job progress (a line when a job of the workspace
 starts or ends) and real warnings. robosuite's own start-up chatter (the private macro file, the
@@ -139,6 +140,9 @@ class StudioConfig:
     """TLS certificate (PEM); with --keyfile the studio serves https and wss."""
     keyfile: str | None = None
     """TLS private key (PEM) of --certfile."""
+    light_scene: bool = False
+    """Start with the light 3-D scene for browsers without a GPU (no shadows or environment map, collision meshes,
+    half pixel ratio in the printed URL); the studio's Display folder toggles it (viewers.studio.light_scene)."""
 
     def __post_init__(self) -> None:
         from fgo_studio.sim.tasks import get_task
@@ -227,15 +231,20 @@ def main(argv: list[str], prog: str = "fgo-studio studio") -> int:
         print(f"{prog}: building the {cfg.task!r} scene …", flush=True)
         with quiet_stdout(not cfg.verbose):  # viser prints its banner box whatever `verbose` says
             app = StudioApp(task=cfg.task, host=cfg.host, port=cfg.port, dataset=cfg.dataset, verbose=cfg.verbose,
-                            workspace=workspace, token=cfg.token, certfile=cfg.certfile, keyfile=cfg.keyfile)
+                            workspace=workspace, token=cfg.token, certfile=cfg.certfile, keyfile=cfg.keyfile,
+                            light_scene=cfg.light_scene)
+        from viewers.studio.light_scene import light_url
+
+        shown = light_url if cfg.light_scene else (lambda u: u)  # the light scene's URL halves the pixel ratio
         if cfg.host in ("0.0.0.0", "::", ""):
             from recorders.net import reachable_hosts
 
-            others = ", ".join(app.url_for(h) for h in reachable_hosts(cfg.host))
-            print(f"{prog}: FGO Studio is running at {app.url} (all interfaces; from other machines: {others}). "
+            others = ", ".join(shown(app.url_for(h)) for h in reachable_hosts(cfg.host))
+            print(f"{prog}: FGO Studio is running at {shown(app.url)} (all interfaces; from other machines: {others}). "
                   f"Press Ctrl-C to stop.", flush=True)
         else:
-            print(f"{prog}: FGO Studio is running at {app.url}. Press Ctrl-C to stop.", flush=True)
+            print(f"{prog}: FGO Studio is running at {shown(app.url)}"
+                  f"{' (light scene)' if cfg.light_scene else ''}. Press Ctrl-C to stop.", flush=True)
         if app.token:
             print(f"{prog}: browsers need the token in that URL (it is set as a cookie on first open)", flush=True)
         watch_jobs(app.ctx.jobs, stop, prog)

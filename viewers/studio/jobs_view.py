@@ -124,3 +124,67 @@ class JobTrack:
         rate = (s1 - s0) / (t1 - t0)
         since = max(0.0, (now or time.time()) - t1)
         return max(0.0, left / rate - since)
+
+
+def progress_line(rec: Any, track: JobTrack | None, now: float | None = None) -> str:
+    """One Markdown line of a queued or running job: kind, id, percent and step, elapsed and ETA
+    (percent, step and ETA where the job reports them: train, eval and generate jobs do).
+
+    ``rec`` is a :class:`trainers.jobs.manager.JobRecord`; ``track`` its :class:`JobTrack` (updated).
+    E.g. ``**eval** `eval-…-none` · 40 % · 8 / 20 · running 1 min 05 s · ETA 1 min 38 s``.
+    """
+    from viewers.widgets.status import md_escape
+
+    head = f"**{md_escape(rec.kind)}** `{md_escape(rec.id)}`"
+    if rec.state == "queued":
+        return f"{head} · queued (waits for a free slot)"
+    now = time.time() if now is None else now
+    parts = [head]
+    if track is not None and track.fraction is not None:
+        parts.append(f"{100.0 * track.fraction:.0f} %")
+    if track is not None and track.step is not None:
+        parts.append(f"{track.step}" + (f" / {track.total}" if track.total else ""))
+    parts.append(f"running {fmt_duration(now - rec.started)}" if rec.started else "starting")
+    if track is not None and track.total:  # jobs without a known total (render) have no ETA
+        parts.append(f"ETA {fmt_duration(track.eta_s(rec.started, now))}")
+    return " · ".join(parts)
+
+
+class TabJobs:
+    """The progress of the jobs one tab started, as one Markdown element with a line per live job.
+
+    Each tab that submits jobs (Evaluate's evaluations, Record's point-cloud renders) adds one
+    below its form and calls :meth:`update` from its refresh loop with the manager's records; a job
+    shows while it is ``queued`` or ``running`` and its line goes when it ends (the results, or the
+    error, are the tab's own status line). The element is hidden when no job of the tab is live.
+
+    Args:
+        gui: the server's GUI API (the element goes where the caller's ``with`` block is).
+        owns: which records belong to the tab, e.g. ``lambda r: r.kind == "eval"``.
+    """
+
+    LIVE = ("queued", "running")
+
+    def __init__(self, gui: Any, owns: Any) -> None:
+        self.owns = owns
+        self.tracks: dict[str, JobTrack] = {}
+        self.element = gui.add_markdown("", visible=False)
+        self.lines: list[str] = []
+
+    def update(self, recs: list[Any], now: float | None = None) -> list[str]:
+        """Tail the events of the tab's live jobs and show one line each; returns the lines."""
+        lines = []
+        live = [r for r in recs if self.owns(r) and r.state in self.LIVE]
+        for r in sorted(live, key=lambda r: r.created):
+            track = self.tracks.get(r.id)
+            if track is None:
+                track = self.tracks[r.id] = JobTrack(r.run_dir, r.kind)
+            track.update()
+            lines.append(progress_line(r, track, now))
+        for gone in set(self.tracks) - {r.id for r in live}:  # ended: forget it (its line goes)
+            del self.tracks[gone]
+        if lines != self.lines:
+            self.element.content = "  \n".join(lines)
+            self.element.visible = bool(lines)
+            self.lines = lines
+        return lines
