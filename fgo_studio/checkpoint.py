@@ -27,7 +27,7 @@ on save and on load (for a 91 MB paper-size checkpoint about 0.05 s on a CPU wit
 (no ``integrity`` entry) load as before, unchecked; the field is optional, so ``format_version``
 stays 1 and older fgo_studio versions read the new files.
 
-Weights-only files (``*.weights.pt``, :func:`save_weights_only`, :func:`export_weights`). For
+Weights-only files (``*.weights.pt``; ``save_checkpoint(..., weights_out=)``, :func:`export_weights`). For
 evaluation and sharing, a training also writes ``checkpoints/latest.weights.pt`` and
 ``checkpoints/best.weights.pt`` beside the resumable ``latest.pt``/``best.pt``: the same layout and
 digest, with ``state_dict`` = the EMA weights, ``ema_state_dict`` = ``None`` and ``extra`` cut to the
@@ -213,7 +213,7 @@ def weights_only_payload(raw: dict[str, Any], source: str | None = None) -> dict
     ema = raw.get("ema_state_dict")
     old_extra = raw.get("extra") or {}
     extra = {k: old_extra[k] for k in EXTRA_KEPT if k in old_extra}
-    extra.update(weights_only=True, weights="ema" if ema else "live")
+    extra.update(weights_only=True, weights="ema" if ema else old_extra.get("weights", "live"))  # a re-export keeps "ema"
     if source is not None:
         extra["source"] = str(source)
     if isinstance(raw.get("integrity"), dict) and isinstance(raw["integrity"].get("sha256"), str):
@@ -223,21 +223,6 @@ def weights_only_payload(raw: dict[str, Any], source: str | None = None) -> dict
         "state_dict": ema if ema else raw["state_dict"], "ema_state_dict": None,
         "normalizer": raw.get("normalizer", {}), "versions": raw.get("versions", _versions()), "extra": extra,
     }
-
-
-def save_weights_only(path: str | os.PathLike[str], policy: Any, ema_model: Any | None = None,
-                      extra: dict[str, Any] | None = None, source: str | None = None) -> Path:
-    """Atomically write the weights-only checkpoint of ``policy`` (its EMA weights when given) to ``path``.
-
-    The file holds config, weights, normaliser and versions (about a quarter of a full checkpoint,
-    which adds the live weights and AdamW's two moments); see :func:`weights_only_payload`.
-    """
-    raw = {"config": json.dumps(policy.cfg.to_dict()), "policy": policy.cfg.policy,
-           "state_dict": _cpu(policy.state_dict()),
-           "ema_state_dict": None if ema_model is None else _cpu(ema_model.state_dict()),
-           "normalizer": policy.normalizer.stats(), "versions": _versions(), "extra": extra or {}}
-    _write(path, weights_only_payload(raw, source))
-    return Path(path)
 
 
 def export_weights(src: str | os.PathLike[str], out: str | os.PathLike[str] | None = None) -> Path:

@@ -93,6 +93,8 @@ def test_export_matches_what_training_wrote_and_the_cli_takes_a_run_folder(run, 
     assert all(torch.equal(a["state_dict"][k], v) for k, v in b["state_dict"].items())
     with pytest.raises(Exception, match="is the checkpoint being exported"):
         export_weights(out, out)
+    again = read_checkpoint(export_weights(out, tmp_path / "again.pt"))  # a weights-only file re-exported: still EMA
+    assert again["extra"]["weights"] == "ema" and again["extra"]["step"] == 8
     # the CLI front door in-process (entry point checkpoint.export): a run folder stands for its best.pt
     from fgo_studio.cli import main
 

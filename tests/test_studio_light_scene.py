@@ -72,6 +72,7 @@ def test_coarse_bodies_and_the_switch_on_a_real_scene():
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
         scene = ViserMujocoScene(server, model, num_envs=1)
+        scene.camera_tracking_enabled = False  # as the studio: world coordinates
         scene.geom_groups_visible = [g == 1 for g in range(6)]
         with scene._update_lock:
             scene._sync_visibilities()
@@ -90,8 +91,14 @@ def test_coarse_bodies_and_the_switch_on_a_real_scene():
         assert _last(server, "EnvironmentMapMessage").hdri_data is None
         assert ls.AMBIENT_NODE in server.scene._handle_from_node_name
 
-        light.apply(False)  # back to the full scene
+        data = mujoco.MjData(model)  # the arm moves while its visual mesh is hidden (mjviser skips hidden handles)
+        data.qpos[:3] = (0.7, -0.2, 0.4)
+        mujoco.mj_kinematics(model, data)
+        scene.update_from_mjdata(data)
+        np.testing.assert_allclose(coll[0].batched_positions[0], data.xpos[arm], atol=1e-6)
+        light.apply(False)  # back to the full scene: the visual mesh where the arm is now, not where it was
         assert vis[0].visible and not coll[0].visible and light.drawn_vertices() == full_vertices
+        np.testing.assert_allclose(vis[0].batched_positions[0], data.xpos[arm], atol=1e-6)
         assert _last(server, "EnableLightsMessage").cast_shadow is True
         assert _last(server, "EnvironmentMapMessage").hdri_data is not None
         assert ls.AMBIENT_NODE not in server.scene._handle_from_node_name

@@ -9,8 +9,11 @@ scene, then the light scene of :mod:`viewers.studio.light_scene` (the same studi
 
 1. **Simulation** (``sim_seconds`` of play at 20 Hz): the browser's frame intervals (a
    ``requestAnimationFrame`` counter injected with ``page.evaluate``; with viser's on-demand
-   frame loop each frame is a render of the moving robot) and the lag of the page's step text
-   behind the server's step counter, in seconds (steps / 20 Hz), sampled every 0.2 s.
+   frame loop each frame is a render of the moving robot, so the drawn robot trails the
+   simulator by about one frame interval) and the lag of the page's step text behind the
+   server's step counter, in seconds (steps / 20 Hz), sampled every 0.2 s (or as often as the
+   page answers: with 5 s frames, a few samples; the text is DOM, updated between frames, so it
+   can be current while the canvas is seconds behind).
 2. **Inspect scrub** (``scrubs`` presses): after the traces are computed, ArrowRight on the
    focused step slider, timed from the key press (Python side) until the page's visible
    ``Step N`` text shows the new step (polled every 20 ms).
@@ -162,7 +165,7 @@ def browser_frames(viewport: tuple[int, int] = (1400, 900), sim_seconds: float =
         f, lt = out["full"], out["light"]
         out["ratio_light_full"] = {
             "frame_p50": lt["frame_s"]["p50"] / f["frame_s"]["p50"],
-            "step_lag_p50": lt["step_lag_s"]["p50"] / max(f["step_lag_s"]["p50"], 1e-9),
+            "step_lag_p50": lt["step_lag_s"]["p50"] / f["step_lag_s"]["p50"] if f["step_lag_s"]["p50"] > 0 else None,
             "scrub_p50": lt["scrub_s"]["p50"] / f["scrub_s"]["p50"],
             "scrub_p95": lt["scrub_s"]["p95"] / f["scrub_s"]["p95"],
         }
@@ -183,6 +186,7 @@ def report_lines(b: dict) -> list[str]:
                      f"p95 {r['scrub_s']['p95']:.2f} s (n={r['scrub_s']['n']})")
     if "ratio_light_full" in b:
         q = b["ratio_light_full"]
-        lines.append(f"  light/full: frame {q['frame_p50']:.2f} · step lag {q['step_lag_p50']:.2f} · scrub p50 "
+        lag = "n/a" if q["step_lag_p50"] is None else f"{q['step_lag_p50']:.2f}"
+        lines.append(f"  light/full: frame {q['frame_p50']:.2f} · step lag {lag} · scrub p50 "
                      f"{q['scrub_p50']:.2f} p95 {q['scrub_p95']:.2f} (targets: lag and scrub <= 1 s)")
     return lines

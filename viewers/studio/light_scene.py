@@ -173,7 +173,9 @@ class LightScene:
     def apply(self, on: bool) -> None:
         """Turn the light scene on or off (every connected browser; idempotent)."""
         on = bool(on)
-        with self._lock, self.server.atomic():
+        # under mjviser's update lock: its pose updates skip hidden handles, so the handles shown now are
+        # re-posed from its last state before the next push (else the full robot came back in pieces)
+        with self._lock, self.scene._update_lock, self.server.atomic():
             sc = self.server.scene
             sc.configure_default_lights(enabled=True, cast_shadow=not on)
             if on:
@@ -191,6 +193,7 @@ class LightScene:
                 h.visible = on
             for h in self.floor_handles():
                 h.visible = not on
+            self.scene._refresh_visualization_locked()
             self.enabled = on
             if getattr(self, "notice", None) is not None:  # back to full in a software browser: the notice again
                 self.notice.visible = not on and self.software_reports > 0

@@ -21,9 +21,12 @@ class AdroitExpert:
     task: str = ""
 
     def __init__(self, ik_integral: float = 0.08, ik_max_fix: float = 0.06, ik_damping: float = 1e-3, max_step: float = 0.03,
-                 carrot_step: float = 0.008, arm_damping: float = 0.15) -> None:
+                 carrot_step: float = 0.008, arm_damping: float = 0.15, overdrive: float = 0.0) -> None:
         self.arm_damping = float(arm_damping)
         """Velocity feedback [s] on the arm's joint targets (extra damping = 200 · this, N·s/m)."""
+        self.overdrive = float(overdrive)
+        """Extra proportional gain on the arm: the command leads the target by ``overdrive`` × the
+        joint's error (0: the servos' own stiffness 200 alone, a 0.1 m step settles in about 0.4 s)."""
         self.carrot_step = float(carrot_step)
         """Largest move of the palm's IK target per step [m] (0.4 m/s at 50 Hz)."""
         self.ik_integral = float(ik_integral)
@@ -68,6 +71,8 @@ class AdroitExpert:
         # velocity feedback on the arm's servos: the arm's slide and hinges are underdamped
         # (stiffness 200, damping 20: a 0.1 m step overshoots by about a quarter)
         q[self._arm] -= self.arm_damping * env.raw.data.qvel[env._act_dof[self._arm]]
+        if self.overdrive:
+            q[self._arm] += self.overdrive * (self.q_cmd[self._arm] - env.raw.data.qpos[env._act_qpos[self._arm]])
         return env.action_of_qpos(self._qpos_of(env, q))
 
     # --- helpers -------------------------------------------------------------------------------

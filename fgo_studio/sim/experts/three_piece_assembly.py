@@ -26,7 +26,7 @@ FIX_WINDOW = 0.03
 """The carry's integral runs only within this distance [m] of the target (no wind-up in transit)."""
 ALIGN_XY = {"piece_1": 0.003, "piece_2": 0.0015}
 """Error [m] across the support's x axis (3 × this along it) of the carried piece that ends the
-carry; twice this lets the lowering step down."""
+carry; 1.5 × this (and 1.5 × ALIGN_YAW) lets the lowering step down."""
 ALIGN_YAW = {"piece_1": np.radians(4.0), "piece_2": np.radians(2.0)}
 """Yaw error [rad] of the carried piece that ends the carry (symmetry π/2 for piece 1, π for 2)."""
 GAIN = 0.06
