@@ -23,7 +23,7 @@ class GenerateConfig:
     """Record scripted-expert demonstrations into a zarr dataset (run again to resume)."""
 
     task: str = DEFAULT_TASK
-    """Task name (fgo_studio.sim.TASKS) with a scripted expert: lift, stack."""
+    """Task registry key (fgo_studio.sim.tasks; every task has a scripted expert, and the Adroit tasks take --expert dapg:FILE.npz)."""
     episodes: int = 50
     """Total successful episodes the dataset should hold."""
     noise: Literal["human", "none"] = "none"

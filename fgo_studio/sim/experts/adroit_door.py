@@ -1,19 +1,31 @@
-"""Scripted expert for Adroit Door: hook the lever, press it down to free the latch, pull the door open.
+"""Scripted expert for Adroit Door: grasp the lever, roll the forearm to free the latch, pull, let go.
 
-Scene facts (gymnasium-robotics 1.4.2): the lever is a horizontal bar along x in front of the
-door (the ``S_handle`` site near its free end), pivoting about the door's normal (the ``latch``
-joint, y axis); the latch frees the door once it has turned by about 1.2 rad (its bolt then
-clears the frame; frictionloss 5 N·m). The door swings about a vertical hinge toward the hand;
-success is the hinge past 1.35 rad. The arm slides along y (``ARTz``), pitches (``ARRx``), yaws
-(``ARRy``) and rolls (``ARRz``); the hand is palm down with the fingers pointing +y.
+Scene facts (gymnasium-robotics 1.4.2): the lever is a capsule along x (radius 2 cm, 20 cm long)
+15 cm in front of the door, its pivot (the ``latch`` joint, y axis) at its −x end and the
+``S_handle`` site near its free end; the latch frees the door once it has turned by about
+1.2 rad (frictionloss 5 N·m). The door (about 6 kg with the lever) swings about a vertical hinge
+at its +x edge toward the hand (``door_hinge``, frictionloss 2 N·m, damping 1 N·m·s); success is
+the hinge past 1.35 rad. The arm slides along y (``ARTz``), pitches (``ARRx``), yaws about the
+vertical (``ARRy``, ±0.75 rad) and rolls about y (``ARRz``, −1 … 2 rad); the hand starts palm
+down with the fingers pointing +y.
 
-The expert curls the fingers into a hook (proximal joints 90°), brings the palm over the bar
-with the hook behind it, drops so the hook reaches below the bar's top, presses the palm down
-along the lever's arc about the latch axis until the latch is free (pulling a little already
-once it has turned 0.9 rad), then moves the palm with the handle, leading it along the tangent of
-the handle's arc about the hinge. In practice the thumb, hanging below the palm, ends up behind
-the turned lever and does the pulling. Success over 20 episodes is 0 % (the door reaches about
-0.8 of the 1.35 rad; docs/tasks.md gives the figures and what is left).
+Phases (joint targets, as :class:`~fgo_studio.sim.experts.adroit_base.AdroitExpert`):
+
+- ``over``, ``drop``: fingers straight, thumb opposed; the palm site goes above and behind the
+  lever (``over``), then down so the palm lies on it and the fingers reach over it (``drop``).
+- ``close``: the fingers wrap the lever, the thumb closes under it.
+- ``turn``: the forearm roll ``ARRz`` turns the grasped lever about its pivot (the latch and the
+  roll axes are both along y), ``turn_rate`` per step up to ``turn_to``; the palm's IK target is
+  the grasp point turned about the latch axis by the roll's lead over the measured lever angle.
+  Over when the latch is past ``latch_free`` or the door has started to move (``hinge_free``).
+- ``pull``: closed loop on the measured state: each step the palm's target is its own position
+  turned ``lead`` further about the hinge axis (the door's arc), with a stiffer arm
+  (``pull_overdrive``). Over when the hinge passes ``release_at``.
+- ``away``: the fingers open at once and the palm backs off by ``away`` [m] while the door swings
+  on to past 1.35 rad. Holding on is not possible: past about 1.25 rad the yaw joint is at its
+  limit and the door's free edge runs into the forearm, which reaches round it.
+
+Success over 20 episodes is in docs/tasks.md (the defaults are the best of the sweeps there).
 """
 
 from __future__ import annotations
@@ -23,76 +35,88 @@ import numpy as np
 from fgo_studio.sim.experts.adroit_base import AdroitExpert
 
 ARM = ("ARTz", "ARRx", "ARRy")
+"""The arm joints the palm's IK moves (the roll ``ARRz`` is set directly)."""
 FINGERS = ("FF", "MF", "RF", "LF")
-HOOK = {**{f"{f}J2": 1.5 for f in FINGERS}, **{f"{f}J{i}": 0.3 for f in FINGERS for i in (1, 0)}, "THJ4": 0.0, "THJ3": 0.0}
-"""Finger targets [rad]: a hook of the four fingers, thumb out of the way."""
+PRE = {**{f"{f}J{i}": 0.0 for f in FINGERS for i in (2, 1, 0)}, "THJ4": -0.5, "THJ3": 1.0, "THJ1": 0.0, "THJ0": 0.0}
+"""Finger targets [rad] before the grasp: fingers straight, thumb swung under the palm."""
+WRAP = {**{f"{f}J{i}": v for f in FINGERS for i, v in ((2, 0.9), (1, 1.2), (0, 1.0))},
+        "THJ4": 0.3, "THJ3": 1.3, "THJ1": -0.3, "THJ0": -1.0}
+"""Finger targets [rad] of the grasp round the lever."""
 OPEN = {**{f"{f}J{i}": 0.0 for f in FINGERS for i in (2, 1, 0)}, "THJ4": 0.0, "THJ3": 0.0, "THJ1": 0.0, "THJ0": 0.0}
 GRIP = {**{f"{f}J{i}": v for f in FINGERS for i, v in ((2, 1.3), (1, 1.2), (0, 1.0))}, "THJ4": 0.6, "THJ3": 1.1, "THJ1": 0.4, "THJ0": -0.6}
 """Finger targets [rad] of a closed power grasp (used by the Hammer expert)."""
 
 
+def turn_about(point: np.ndarray, data, joint: int, angle: float) -> np.ndarray:
+    """``point`` (3,) [m] turned by ``angle`` [rad] about the world axis of ``joint`` (its id)."""
+    from scipy.spatial.transform import Rotation
+
+    anchor, axis = np.array(data.xanchor[joint]), np.array(data.xaxis[joint])
+    return anchor + Rotation.from_rotvec(axis * angle).apply(np.asarray(point, np.float64) - anchor)
+
+
 class AdroitDoorExpert(AdroitExpert):
-    """Door opening in phases ``over``, ``drop``, ``press``, ``pull``, ``hold``."""
+    """Door opening in phases ``over``, ``drop``, ``close``, ``turn``, ``pull``, ``away``."""
 
     task = "adroit_door"
 
-    def __init__(self, over=(0.0, 0.01, 0.08), drop=(0.0, 0.03, 0.02), press_rate: float = 0.08,
-                 unlatched: float = 1.15, pull_lead: float = 0.8, fast_step: float = 0.03, slow_step: float = 0.015,
-                 push_integral: float = 0.1, pull_step: float = 0.05, drop_steps: int = 6,
-                 pull_from: float = 0.9, early_pull: float = 0.04, inset: float = 0.03, pull_up: float = 0.0,
-                 arm_damping: float = 0.05, pull_track: float = 0.3, **kw) -> None:
-        """Offsets [m] are from a point on the bar (``inset`` from the handle site toward the pivot);
-        rates are per step; the defaults are the best of the sweeps in docs/tasks.md."""
-        super().__init__(arm_damping=arm_damping, **kw)
-        self.offsets = {k: np.asarray(v, np.float64) for k, v in (("over", over), ("drop", drop))}
-        self.press_rate, self.unlatched, self.pull_lead = float(press_rate), float(unlatched), float(pull_lead)
-        self.fast_step, self.slow_step, self.push_integral = float(fast_step), float(slow_step), float(push_integral)
-        self.pull_step, self.drop_steps = float(pull_step), int(drop_steps)
-        self.pull_from, self.early_pull = float(pull_from), float(early_pull)
-        self.inset, self.pull_up, self.pull_track = float(inset), float(pull_up), float(pull_track)
+    def __init__(self, over=(0.0, -0.065, 0.07), grasp=(0.0, -0.045, -0.02), over_tol: float = 0.05,
+                 grasp_tol: float = 0.02, close_steps: int = 4, turn_rate: float = 0.2, turn_to: float = 1.9,
+                 latch_free: float = 1.25, hinge_free: float = 0.08, lead: float = 0.6, release_at: float = 0.75,
+                 away=(-0.05, -0.2, -0.05), pull_overdrive: float = 1.5, pull_damping: float = 0.1,
+                 carrot_step: float = 0.05, max_step: float = 0.1, overdrive: float = 1.0, **kw) -> None:
+        """Offsets [m] are from the ``S_handle`` site at the start of the phase; angles [rad]; rates
+        per step (20 ms). ``pull_overdrive`` / ``pull_damping`` replace ``overdrive`` / ``arm_damping``
+        in the pull."""
+        super().__init__(carrot_step=carrot_step, max_step=max_step, overdrive=overdrive, **kw)
+        self.offsets = {"over": np.asarray(over, np.float64), "drop": np.asarray(grasp, np.float64)}
+        self.tols = {"over": float(over_tol), "drop": float(grasp_tol)}
+        self.close_steps, self.turn_rate, self.turn_to = int(close_steps), float(turn_rate), float(turn_to)
+        self.latch_free, self.hinge_free, self.lead = float(latch_free), float(hinge_free), float(lead)
+        self.release_at, self.away = float(release_at), np.asarray(away, np.float64)
+        self.pull_overdrive, self.pull_damping = float(pull_overdrive), float(pull_damping)
+        self._approach = (self.overdrive, self.arm_damping)
+
+    def reset(self, env, rng: np.random.Generator | None = None) -> None:
+        super().reset(env, rng)
+        self.overdrive, self.arm_damping = self._approach
+        self._arm = self.idx(*ARM)  # no velocity feedback on the light roll joint (it oscillates)
+        m = env.raw.model
+        self._latch, self._hinge = int(m.joint("latch").id), int(m.joint("door_hinge").id)
+        self._latch_q, self._hinge_q = int(m.jnt_qposadr[self._latch]), int(m.jnt_qposadr[self._hinge])
 
     def plan(self) -> list[str]:
-        return ["over", "drop", "press", "pull", "hold"]
-
-    def _bar(self, env) -> np.ndarray:
-        """A point on the bar [m]: the handle site moved ``inset`` toward the pivot."""
-        return np.array(env.raw.data.site_xpos[env.raw.handle_site_id]) + [-self.inset, 0.0, 0.0]
-
-    def _turn(self, point: np.ndarray, joint: str, env, angle: float) -> np.ndarray:
-        """``point`` (3,) turned by ``angle`` [rad] about the axis of ``joint`` (world frame)."""
-        from scipy.spatial.transform import Rotation
-
-        d, j = env.raw.data, int(env.raw.model.joint(joint).id)
-        anchor, axis = np.array(d.xanchor[j]), np.array(d.xaxis[j])
-        return anchor + Rotation.from_rotvec(axis * angle).apply(np.asarray(point) - anchor)
+        return ["over", "drop", "close", "turn", "pull", "away"]
 
     def phase(self, name: str, env, k: int) -> bool:
         d = env.raw.data
+        latch, hinge = float(d.qpos[self._latch_q]), float(d.qpos[self._hinge_q])
+        palm = np.array(d.site_xpos[env.palm_site])
         if name in ("over", "drop"):
-            self.move_joints(HOOK, 0.25)
-            self.carrot_step = self.fast_step if name != "drop" else self.slow_step
-            self.ik_integral = 0.0
-            goal = self.memo.setdefault(name, self._bar(env) + self.offsets[name])
-            err = self.palm_ik(env, goal, ARM)
-            return err < (0.03 if name == "over" else 0.015) or k > (30 if name == "over" else self.drop_steps)
-        if name == "press":
-            self.ik_integral = self.push_integral
-            self.carrot_step = self.fast_step
-            goal = self.memo.get("press_goal", self.memo["drop"])
-            self.memo["press_goal"] = self._turn(goal, "latch", env, self.press_rate)
-            if float(d.qpos[-1]) > self.pull_from:  # the bolt is nearly clear: start pulling already
-                self.memo["press_goal"] = self._turn(self.memo["press_goal"], "door_hinge", env, self.early_pull)
-            self.palm_ik(env, self.memo["press_goal"], ARM)
-            return float(d.qpos[-1]) > self.unlatched or k > 30  # qpos[-1]: the latch joint
+            self.move_joints(PRE, 0.3)
+            self.ik_integral = 0.0 if name == "over" else 0.08
+            goal = self.memo.setdefault(name, np.array(d.site_xpos[env.raw.handle_site_id]) + self.offsets[name])
+            return self.palm_ik(env, goal, ARM) < self.tols[name] or k > (30 if name == "over" else 20)
+        if name == "close":
+            self.move_joints(WRAP, 0.25)
+            self.palm_ik(env, self.memo["drop"], ARM)
+            if k < self.close_steps:
+                return False
+            self.memo["roll0"], self.memo["angle"] = float(self.q_cmd[self._joint_of["ARRz"]]), latch
+            return True
+        if name == "turn":
+            self.move_joints(WRAP, 0.25)
+            angle = self.memo["angle"] = min(self.memo["angle"] + self.turn_rate, self.turn_to)
+            self.set_joints({"ARRz": self.memo["roll0"] + angle})
+            self.palm_ik(env, turn_about(self.memo["drop"], d, self._latch, angle - latch), ARM)
+            return latch > self.latch_free or hinge > self.hinge_free or k > 40
         if name == "pull":
-            self.carrot_step = self.pull_step
-            if self.pull_track > 0:  # follow the handle, leading it along its arc's tangent by pull_track [m]
-                handle = np.array(d.site_xpos[env.raw.handle_site_id])
-                off = self.memo.setdefault("pull_off", np.array(d.site_xpos[env.palm_site]) - handle)
-                ahead = self._turn(handle, "door_hinge", env, 0.05) - handle
-                goal = handle + off + self.pull_track * ahead / np.linalg.norm(ahead) + [0.0, 0.0, self.pull_up]
-            else:
-                goal = self._turn(np.array(d.site_xpos[env.palm_site]), "door_hinge", env, self.pull_lead) + [0.0, 0.0, self.pull_up]
-            self.palm_ik(env, goal, ARM)
-            return float(d.qpos[env.raw.door_hinge_addrs]) > 1.45 or k > 80
-        return False  # hold
+            if k == 0:
+                self.overdrive, self.arm_damping = self.pull_overdrive, self.pull_damping
+            self.move_joints(WRAP, 0.25)
+            self.palm_ik(env, turn_about(palm, d, self._hinge, self.lead), ARM)
+            return hinge > self.release_at
+        # away: let go and clear the door's swing (its free edge sweeps toward +x, -y)
+        self.set_joints(PRE)
+        self.palm_ik(env, self.memo.setdefault("away", palm + self.away), ARM)
+        return False
