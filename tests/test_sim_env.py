@@ -181,9 +181,9 @@ def test_noisy_actions_have_more_high_frequency_energy(low_env):
     assert hf(noisy) > 5 * hf(clean)
 
 
-CLEAN_SUCCESS = {"square": 0.90, "stack_three": 0.90}
+CLEAN_SUCCESS = {"square": 0.90, "stack_three": 0.90, "adroit_door": 0.80, "adroit_hammer": 0.80}
 """Clean success targets below the default 95 % (Square: the nut must pass a peg with 7 mm
-clearance; Stack Three: two pick-and-places in one episode, issue #24's target)."""
+clearance; Stack Three: two pick-and-places in one episode, issue #24's target; Adroit Door and Hammer: issue #24's 80 %)."""
 
 
 @pytest.mark.slow
@@ -193,12 +193,14 @@ def test_expert_success_rates(task):
 
     if task not in expert_tasks():
         pytest.skip(f"no scripted expert for {task}")
-    if TASKS[task].env_factory:
-        pytest.skip(f"{task}: the scripted Adroit experts reach 0/20 so far (docs/tasks.md); demonstrations come "
-                    "from `generate --expert dapg:FILE.npz`")
+    if task == "adroit_pen":
+        pytest.skip("adroit_pen: the scripted Pen expert reaches 0/20 (its goals need finger gaiting; docs/tasks.md); "
+                    "demonstrations come from `generate --expert dapg:FILE.npz`")
     env = make_env(task, obs_mode="lowdim", seed=0)
     try:
         assert _success_rate(env, task, 20, noise=False) >= CLEAN_SUCCESS.get(task, 0.95)
+        if TASKS[task].env_factory:
+            return  # the human-likeness noise is refused for the hand's joint targets (docs/tasks.md)
         assert _success_rate(env, task, 20, noise=True, seed0=100) >= 0.80
     finally:
         env.close()

@@ -82,7 +82,7 @@ def test_success_info_and_state_round_trip(door):
     assert m.nq == 30
 
 
-def test_door_expert_reaches_the_lever_and_turns_it(door):
+def test_door_expert_turns_the_lever_and_opens_the_door(door):
     from fgo_studio.sim.experts import make_expert
 
     door.reset(seed=1000)
@@ -90,12 +90,36 @@ def test_door_expert_reaches_the_lever_and_turns_it(door):
     ex.reset(door, np.random.default_rng(0))
     d = door.raw.data
     start = np.linalg.norm(d.site_xpos[door.palm_site] - d.site_xpos[door.raw.handle_site_id])
-    latch = 0.0
-    for _ in range(60):
-        door.step(ex.act(door), observe=False)
+    latch, phases, success = 0.0, [], False
+    for _ in range(door.spec.episode_length):
+        _, info = door.step(ex.act(door), observe=False)
         latch = max(latch, float(d.qpos[-1]))
-    assert ex.phase_name in ("press", "pull", "hold")
-    assert start > 0.3 and latch > 0.5  # the hand came to the lever and pressed it down
+        phases.append(ex.phase_name)
+        if info["success"]:
+            success = True
+            break
+    assert start > 0.3 and latch > 1.2  # the hand came to the lever and turned it past the latch
+    assert success and "away" in phases and float(d.qpos[door.raw.door_hinge_addrs]) >= 1.35
+
+
+def test_hammer_expert_lifts_the_hammer_and_drives_the_nail():
+    from fgo_studio.sim import make_env
+    from fgo_studio.sim.experts import make_expert
+
+    with make_env("adroit_hammer", obs_mode="lowdim", seed=0) as env:
+        env.reset(seed=1000)
+        ex = make_expert("adroit_hammer")
+        ex.reset(env, np.random.default_rng(0))
+        r, d = env.raw, env.raw.data
+        z0, lifted, success = float(d.xpos[r.obj_body_id][2]), 0.0, False
+        for _ in range(env.spec.episode_length):
+            _, info = env.step(ex.act(env), observe=False)
+            lifted = max(lifted, float(d.xpos[r.obj_body_id][2]) - z0)
+            if info["success"]:
+                success = True
+                break
+        assert lifted > 0.1 and ex.phase_name == "push"  # the hammer left the table in the hand
+        assert success and np.linalg.norm(d.site_xpos[r.target_obj_site_id] - d.site_xpos[r.goal_site_id]) < 0.01
 
 
 def test_rollout_without_action_delta_and_recording_by_hand_is_off(door):

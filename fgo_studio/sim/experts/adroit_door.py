@@ -62,7 +62,7 @@ class AdroitDoorExpert(AdroitExpert):
 
     def __init__(self, over=(0.0, -0.065, 0.07), grasp=(0.0, -0.045, -0.02), over_tol: float = 0.05,
                  grasp_tol: float = 0.02, close_steps: int = 4, turn_rate: float = 0.2, turn_to: float = 1.9,
-                 latch_free: float = 1.25, hinge_free: float = 0.08, lead: float = 0.6, release_at: float = 0.75,
+                 latch_free: float = 1.25, hinge_free: float = 0.08, lead: float = 0.45, release_at: float = 0.75,
                  away=(-0.05, -0.2, -0.05), pull_overdrive: float = 1.5, pull_damping: float = 0.1,
                  carrot_step: float = 0.05, max_step: float = 0.1, overdrive: float = 1.0, **kw) -> None:
         """Offsets [m] are from the ``S_handle`` site at the start of the phase; angles [rad]; rates
