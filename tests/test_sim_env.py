@@ -186,6 +186,12 @@ CLEAN_SUCCESS = {"square": 0.90, "stack_three": 0.90, "adroit_door": 0.80, "adro
 clearance; Stack Three: two pick-and-places in one episode, issue #24's target; Adroit Door and Hammer: issue #24's 80 %)."""
 
 
+EPISODES = {"three_piece_assembly": 10}
+"""Episodes per check where 20 would not fit CI's slow suite: a Three Piece Assembly episode is
+300–400 control steps of a heavier scene (docs/tasks.md has the 20-episode figures: 20/20 clean,
+19/20 noisy)."""
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("task", sorted(TASKS))
 def test_expert_success_rates(task):
@@ -198,10 +204,11 @@ def test_expert_success_rates(task):
                     "demonstrations come from `generate --expert dapg:FILE.npz`")
     env = make_env(task, obs_mode="lowdim", seed=0)
     try:
-        assert _success_rate(env, task, 20, noise=False) >= CLEAN_SUCCESS.get(task, 0.95)
+        n = EPISODES.get(task, 20)
+        assert _success_rate(env, task, n, noise=False) >= CLEAN_SUCCESS.get(task, 0.95)
         if TASKS[task].env_factory:
             return  # the human-likeness noise is refused for the hand's joint targets (docs/tasks.md)
-        assert _success_rate(env, task, 20, noise=True, seed0=100) >= 0.80
+        assert _success_rate(env, task, n, noise=True, seed0=100) >= 0.80
     finally:
         env.close()
 
